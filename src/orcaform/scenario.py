@@ -1,0 +1,749 @@
+"""Scenario files: TOML loading and validation.
+
+A scenario is one TOML file (see ``docs/scenarios.md``).  :func:`load_scenario` takes the name
+of a built-in scenario (``orcaform list``) or a path, applies optional dotted-key overrides
+(``{"agents.time_horizon": 2.0}``), validates every key and value and returns a frozen
+:class:`Scenario` holding plain numpy arrays.  Every mistake raises
+:class:`~orcaform.errors.ScenarioError` (or :class:`~orcaform.errors.GraphError` for a graph
+without a spanning tree) whose message names the file, the dotted key, the value and what was
+expected; unknown keys are errors, so a typo never silently falls back to a default.
+
+Two kinds of scenario exist:
+
+* **formation** scenarios have ``[control]``, ``[graph]``, ``[leader]`` and ``[formation]``:
+  the consensus law gives each follower's preferred velocity;
+* **goal** scenarios (pure ORCA, as RVO2's examples) have ``agents.goals`` instead: each agent
+  prefers to head straight for its goal.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import GraphError, ScenarioError
+
+__all__ = [
+    "AgentSpec",
+    "FormationSpec",
+    "GraphSpec",
+    "LeaderSpec",
+    "MetricsSpec",
+    "Scenario",
+    "list_scenarios",
+    "load_scenario",
+    "scenario_from_dict",
+]
+
+#: Defaults of the optional ``[metrics]`` table (see :mod:`orcaform.metrics`).
+METRICS_DEFAULTS: dict[str, float] = {
+    "settle_tolerance": 0.01,  # m: an agent has settled when within this of its slot/goal
+    "deadlock_distance": 1.0,  # m: "far from its slot"
+    "deadlock_speed": 0.05,  # m/s: "nearly still"
+    "deadlock_time": 5.0,  # s: for longer than this
+}
+
+_TOP_KEYS = {
+    "name", "description", "dt", "duration", "seed", "record_every",
+    "agents", "control", "graph", "leader", "formation", "collision_avoidance",
+    "obstacles", "metrics",
+}  # fmt: skip
+_AGENT_KEYS = {
+    "positions", "velocities", "radius", "max_speed", "neighbor_dist", "max_neighbors",
+    "time_horizon", "time_horizon_obst", "goals", "pref_speed", "pref_noise",
+}  # fmt: skip
+_LEADER_KEYS = {
+    "static": {"start"},
+    "line": {"start", "velocity"},
+    "sine": {"start", "velocity", "amplitude", "period"},
+    "circle": {"center", "radius", "period"},
+    "waypoints": {"points", "speed"},
+}
+_LEADER_REQUIRED = {
+    "static": set(),
+    "line": {"velocity"},
+    "sine": {"velocity", "amplitude", "period"},
+    "circle": {"radius", "period"},
+    "waypoints": {"points", "speed"},
+}
+
+
+# --------------------------------------------------------------------------- specifications
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Per-agent state and ORCA parameters (struct of arrays, ``n`` agents).
+
+    Attributes
+    ----------
+    positions, velocities : ndarray, shape (n, 2), float64
+        Initial positions (m) and velocities (m/s).
+    radius, max_speed, neighbor_dist, time_horizon, time_horizon_obst : ndarray, shape (n,)
+        RVO2's agent parameters (m, m/s, m, s, s).
+    max_neighbors : ndarray, shape (n,), int64
+    goals : ndarray, shape (n, 2), or None
+        Goal positions (goal scenarios only).
+    pref_speed : ndarray, shape (n,), or None
+        Preferred speed toward the goal (m/s); ``None`` means ``max_speed``.
+    pref_noise : float
+        Magnitude bound (m/s) of a random perturbation added to every preferred velocity
+        each step (RVO2's Blocks example uses 1e-4 to break symmetric deadlocks); 0 = none.
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    radius: np.ndarray
+    max_speed: np.ndarray
+    neighbor_dist: np.ndarray
+    max_neighbors: np.ndarray
+    time_horizon: np.ndarray
+    time_horizon_obst: np.ndarray
+    goals: np.ndarray | None = None
+    pref_speed: np.ndarray | None = None
+    pref_noise: float = 0.0
+
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return int(self.positions.shape[0])
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """Communication graph as written in the file (follower ids 1-based)."""
+
+    edges: tuple[tuple[int, int], ...]
+    directed: bool
+    leader: tuple[int, ...]
+    weights: tuple[float, ...]
+    leader_weights: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class LeaderSpec:
+    """Leader trajectory kind and its parameters (passed to ``orcaform.leader.make_leader``)."""
+
+    trajectory: str
+    params: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``."""
+
+    offsets: np.ndarray
+    changes: tuple[tuple[float, np.ndarray], ...] = ()
+
+
+@dataclass(frozen=True)
+class MetricsSpec:
+    """Tolerances used by :func:`orcaform.metrics.compute_metrics` (see ``METRICS_DEFAULTS``)."""
+
+    settle_tolerance: float = METRICS_DEFAULTS["settle_tolerance"]
+    deadlock_distance: float = METRICS_DEFAULTS["deadlock_distance"]
+    deadlock_speed: float = METRICS_DEFAULTS["deadlock_speed"]
+    deadlock_time: float = METRICS_DEFAULTS["deadlock_time"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.  Build one with :func:`load_scenario`.
+
+    Attributes
+    ----------
+    name, description : str
+    dt : float
+        Time step (s).
+    duration : float
+        Simulated time (s); the run takes ``n_steps = ceil(duration / dt)`` steps.
+    seed : int
+        Seed of the run's ``numpy.random.Generator``.
+    record_every : int
+        Keep every k-th step in the result (row 0, the initial state, is always kept).
+    agents : AgentSpec
+    k1, k2 : float or None
+        Formation gains (formation scenarios only).
+    graph : GraphSpec or None
+    leader : LeaderSpec or None
+    formation : FormationSpec or None
+    collision_avoidance : bool
+        ``False`` gives pure formation control (``v_new = v_pref``).
+    obstacles : tuple of ndarray (k, 2)
+        Obstacle polygons (counter-clockwise = solid).
+    metrics : MetricsSpec
+    source : str
+        Where the scenario came from (file path or ``builtin:NAME``).
+    raw : dict
+        The validated TOML content after overrides (JSON-able), for provenance.
+    """
+
+    name: str
+    description: str
+    dt: float
+    duration: float
+    seed: int
+    record_every: int
+    agents: AgentSpec
+    k1: float | None
+    k2: float | None
+    graph: GraphSpec | None
+    leader: LeaderSpec | None
+    formation: FormationSpec | None
+    collision_avoidance: bool
+    obstacles: tuple[np.ndarray, ...]
+    metrics: MetricsSpec
+    source: str = "<dict>"
+    raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    # ---------------------------------------------------------------- derived quantities
+    @property
+    def n_agents(self) -> int:
+        """Number of agents (followers)."""
+        return self.agents.n
+
+    @property
+    def n_steps(self) -> int:
+        """Number of simulation steps, ``ceil(duration / dt)`` (tolerant to rounding)."""
+        return max(1, math.ceil(self.duration / self.dt - 1e-9))
+
+    @property
+    def is_formation(self) -> bool:
+        """True for formation scenarios, False for goal (pure ORCA) scenarios."""
+        return self.formation is not None
+
+    def change_steps(self) -> list[int]:
+        """Step index at which each formation change takes effect.
+
+        Change ``c`` at time ``t_c`` applies from the first step ``k`` with ``k dt >= t_c``
+        (a tolerance of ``1e-9 dt`` absorbs rounding, so ``t_c = 100, dt = 0.05`` gives 2000).
+        """
+        if self.formation is None:
+            return []
+        return [math.ceil(t / self.dt - 1e-9) for t, _ in self.formation.changes]
+
+    def topology(self) -> Any:
+        """The communication graph as an ``orcaform.graph.Topology``."""
+        if self.graph is None:
+            raise ScenarioError(f"{self.source}: scenario has no [graph] table", key="graph")
+        return _build_topology(self.graph, self.n_agents)
+
+    def leader_trajectory(self) -> Any:
+        """The leader as an ``orcaform.leader`` trajectory (``.state(t)``)."""
+        if self.leader is None:
+            raise ScenarioError(f"{self.source}: scenario has no [leader] table", key="leader")
+        from .leader import make_leader
+
+        return make_leader(self.leader.trajectory, **dict(self.leader.params))
+
+    def schedule(self) -> Any:
+        """The offsets and their changes as an ``orcaform.formation.FormationSchedule``."""
+        if self.formation is None:
+            raise ScenarioError(
+                f"{self.source}: scenario has no [formation] table", key="formation"
+            )
+        from .formation import FormationSchedule
+
+        return FormationSchedule(self.formation.offsets, changes=list(self.formation.changes))
+
+    def obstacle_set(self) -> Any:
+        """The obstacles as an ``orcaform.orca.Obstacles`` (``None`` when there are none)."""
+        if not self.obstacles:
+            return None
+        from .orca import Obstacles
+
+        return Obstacles([np.asarray(p) for p in self.obstacles])
+
+    def with_overrides(self, overrides: Mapping[str, object]) -> Scenario:
+        """A new scenario: this one's TOML content with dotted-key ``overrides`` applied."""
+        raw = copy.deepcopy(dict(self.raw))
+        _apply_overrides(raw, overrides, self.source)
+        return scenario_from_dict(raw, source=self.source)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def list_scenarios() -> list[str]:
+    """Names of the built-in scenarios, sorted (``orcaform list``)."""
+    folder = resources.files("orcaform") / "scenarios"
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _builtin_text(name: str) -> str | None:
+    res = resources.files("orcaform") / "scenarios" / f"{name}.toml"
+    return res.read_text(encoding="utf-8") if res.is_file() else None
+
+
+def load_scenario(
+    name_or_path: str | Path, overrides: Mapping[str, object] | None = None
+) -> Scenario:
+    """Load, override and validate a scenario.
+
+    Parameters
+    ----------
+    name_or_path : str or path-like
+        A built-in name (see :func:`list_scenarios`) or a path to a ``.toml`` file.  An
+        existing file wins over a built-in of the same name.
+    overrides : mapping of str to object, optional
+        Dotted keys and values applied on top of the file before validation, e.g.
+        ``{"dt": 0.02, "collision_avoidance.enabled": False}``.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name, unreadable or malformed file, unknown key, bad value.
+    GraphError
+        The graph has no spanning tree rooted at the leader (names the unreachable followers).
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        source = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{source}: cannot read scenario file: {exc}") from None
+    else:
+        text = _builtin_text(str(name_or_path)) if path.suffix == "" else None
+        if text is None:
+            raise ScenarioError(
+                f"unknown scenario {str(name_or_path)!r}: no such file and no built-in of that "
+                f"name (built-ins: {', '.join(list_scenarios())})"
+            )
+        source = f"builtin:{name_or_path}"
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    if "name" not in raw:
+        raw["name"] = path.stem if path.is_file() else str(name_or_path)
+    if overrides:
+        _apply_overrides(raw, overrides, source)
+    return scenario_from_dict(raw, source=source)
+
+
+def _apply_overrides(raw: dict, overrides: Mapping[str, object], source: str) -> None:
+    for dotted, value in overrides.items():
+        parts = str(dotted).split(".")
+        node = raw
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ScenarioError(
+                    f"{source}: override {dotted!r}: {'.'.join(parts[: i + 1])!r} is not a table",
+                    key=str(dotted),
+                )
+            node = nxt
+        node[parts[-1]] = value
+
+
+# --------------------------------------------------------------------------- validation
+
+
+class _Checker:
+    """Value checks that raise ScenarioError naming source, key, value and expectation."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, value: Any, expected: str) -> ScenarioError:
+        shown = repr(value)
+        if len(shown) > 80:
+            shown = shown[:77] + "..."
+        return ScenarioError(f"{self.source}: {key} = {shown}: expected {expected}", key=key)
+
+    def table(self, key: str, value: Any, allowed: set[str]) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(key, value, "a table")
+        for k in value:
+            if k not in allowed:
+                where = f"{key}.{k}" if key else k
+                raise ScenarioError(
+                    f"{self.source}: unknown key {where!r} (allowed here: "
+                    f"{', '.join(sorted(allowed))})",
+                    key=where,
+                )
+        return value
+
+    def number(
+        self, key: str, value: Any, *, low: float | None = None, strict: bool = True,
+        high: float | None = None,
+    ) -> float:  # fmt: skip
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if ok:
+            value_f = float(value)
+            ok = math.isfinite(value_f)
+            if ok and low is not None:
+                ok = value_f > low if strict else value_f >= low
+            if ok and high is not None:
+                ok = value_f <= high
+        if not ok:
+            raise self.fail(key, value, _range_text("a finite number", low, strict, high))
+        return value_f
+
+    def integer(self, key: str, value: Any, *, low: int | None = None) -> int:
+        if not isinstance(value, int) or isinstance(value, bool) or (
+            low is not None and value < low
+        ):
+            what = "an integer" if low is None else f"an integer >= {low}"
+            raise self.fail(key, value, what)
+        return int(value)
+
+    def boolean(self, key: str, value: Any) -> bool:
+        if not isinstance(value, bool):
+            raise self.fail(key, value, "true or false")
+        return value
+
+    def string(self, key: str, value: Any) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, value, "a string")
+        return value
+
+    def point(self, key: str, value: Any) -> np.ndarray:
+        if (
+            not isinstance(value, list | tuple)
+            or len(value) != 2
+            or not all(_is_finite_number(v) for v in value)
+        ):
+            raise self.fail(key, value, "a point [x, y] of two finite numbers")
+        return np.array(value, dtype=np.float64)
+
+    def points(self, key: str, value: Any, n: int | None = None, min_len: int = 1) -> np.ndarray:
+        what = (
+            f"a list of {n} points [x, y] (one per agent)"
+            if n is not None
+            else f"a list of at least {min_len} points [x, y]"
+        )
+        if not isinstance(value, list | tuple):
+            raise self.fail(key, value, what)
+        if (n is not None and len(value) != n) or len(value) < min_len:
+            raise self.fail(key, value, what + f", got {len(value)}")
+        out = np.empty((len(value), 2), dtype=np.float64)
+        for i, p in enumerate(value):
+            out[i] = self.point(f"{key}[{i}]", p)
+        return out
+
+    def per_agent(
+        self, key: str, value: Any, n: int, *, low: float | None = 0.0, strict: bool = True,
+        integer: bool = False,
+    ) -> np.ndarray:  # fmt: skip
+        def one(k: str, v: Any) -> float:
+            if integer:
+                return float(self.integer(k, v, low=1))
+            return self.number(k, v, low=low, strict=strict)
+
+        if isinstance(value, list | tuple):
+            if len(value) != n:
+                raise self.fail(key, value, f"a scalar or a list of {n} values (one per agent)")
+            arr = np.array([one(f"{key}[{i}]", v) for i, v in enumerate(value)])
+        else:
+            arr = np.full(n, one(key, value))
+        return arr.astype(np.int64) if integer else arr.astype(np.float64)
+
+
+def _is_finite_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _range_text(base: str, low: float | None, strict: bool, high: float | None) -> str:
+    parts = []
+    if low is not None:
+        parts.append(f"{'>' if strict else '>='} {low:g}")
+    if high is not None:
+        parts.append(f"<= {high:g}")
+    return base + (" " + " and ".join(parts) if parts else "")
+
+
+def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenario:
+    """Validate a scenario given as a (TOML-shaped) dict; see :func:`load_scenario`."""
+    c = _Checker(source)
+    raw = copy.deepcopy(dict(raw))
+    c.table("", raw, _TOP_KEYS)
+
+    name = c.string("name", raw.get("name", "scenario"))
+    description = c.string("description", raw.get("description", ""))
+    for req in ("dt", "duration", "agents"):
+        if req not in raw:
+            raise ScenarioError(f"{source}: missing required key {req!r}", key=req)
+    dt = c.number("dt", raw["dt"], low=0.0)
+    duration = c.number("duration", raw["duration"], low=0.0)
+    seed = c.integer("seed", raw.get("seed", 0), low=0)
+    record_every = c.integer("record_every", raw.get("record_every", 1), low=1)
+
+    agents = _agents(c, raw["agents"])
+    n = agents.n
+
+    has_formation = "formation" in raw
+    formation_tables = [k for k in ("control", "graph", "leader", "formation") if k in raw]
+    if agents.goals is not None and formation_tables:
+        raise ScenarioError(
+            f"{source}: agents.goals (a goal scenario) cannot be combined with "
+            f"[{formation_tables[0]}] (a formation scenario); use one or the other",
+            key="agents.goals",
+        )
+    if agents.goals is None:
+        for req in ("control", "graph", "leader", "formation"):
+            if req not in raw:
+                raise ScenarioError(
+                    f"{source}: missing table [{req}] (a formation scenario needs [control], "
+                    f"[graph], [leader] and [formation]; a goal scenario needs agents.goals)",
+                    key=req,
+                )
+
+    k1 = k2 = None
+    graph = leader = formation = None
+    if has_formation:
+        ctl = c.table("control", raw["control"], {"k1", "k2"})
+        for req in ("k1", "k2"):
+            if req not in ctl:
+                raise ScenarioError(f"{source}: missing required key 'control.{req}'", key=req)
+        k1 = c.number("control.k1", ctl["k1"], low=0.0)
+        k2 = c.number("control.k2", ctl["k2"], low=0.0)
+        graph = _graph(c, raw["graph"], n)
+        leader = _leader(c, raw["leader"])
+        formation = _formation(c, raw["formation"], n, duration)
+
+    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
+    enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
+
+    obstacles = _obstacles(c, raw.get("obstacles", []))
+    mt = c.table("metrics", raw.get("metrics", {}), set(METRICS_DEFAULTS))
+    metrics = MetricsSpec(
+        **{
+            k: c.number(f"metrics.{k}", mt.get(k, default), low=0.0)
+            for k, default in METRICS_DEFAULTS.items()
+        }
+    )
+
+    scenario = Scenario(
+        name=name, description=description, dt=dt, duration=duration, seed=seed,
+        record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
+        formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
+        source=source, raw=raw,
+    )  # fmt: skip
+    if graph is not None:
+        _check_spanning_tree(graph, n, source)
+    return scenario
+
+
+def _agents(c: _Checker, value: Any) -> AgentSpec:
+    a = c.table("agents", value, _AGENT_KEYS)
+    if "positions" not in a:
+        raise ScenarioError(f"{c.source}: missing required key 'agents.positions'",
+                            key="agents.positions")  # fmt: skip
+    pos = c.points("agents.positions", a["positions"])
+    n = pos.shape[0]
+    vel = (
+        c.points("agents.velocities", a["velocities"], n)
+        if "velocities" in a
+        else np.zeros((n, 2))
+    )
+    for req in ("radius", "max_speed", "neighbor_dist", "max_neighbors", "time_horizon",
+                "time_horizon_obst"):  # fmt: skip
+        if req not in a:
+            raise ScenarioError(f"{c.source}: missing required key 'agents.{req}'",
+                                key=f"agents.{req}")  # fmt: skip
+    goals = c.points("agents.goals", a["goals"], n) if "goals" in a else None
+    pref_speed = (
+        c.per_agent("agents.pref_speed", a["pref_speed"], n) if "pref_speed" in a else None
+    )
+    if pref_speed is not None and goals is None:
+        raise ScenarioError(f"{c.source}: agents.pref_speed needs agents.goals",
+                            key="agents.pref_speed")  # fmt: skip
+    return AgentSpec(
+        positions=pos,
+        velocities=vel,
+        radius=c.per_agent("agents.radius", a["radius"], n),
+        max_speed=c.per_agent("agents.max_speed", a["max_speed"], n),
+        neighbor_dist=c.per_agent("agents.neighbor_dist", a["neighbor_dist"], n, strict=False),
+        max_neighbors=c.per_agent("agents.max_neighbors", a["max_neighbors"], n, integer=True),
+        time_horizon=c.per_agent("agents.time_horizon", a["time_horizon"], n),
+        time_horizon_obst=c.per_agent("agents.time_horizon_obst", a["time_horizon_obst"], n),
+        goals=goals,
+        pref_speed=pref_speed,
+        pref_noise=c.number("agents.pref_noise", a.get("pref_noise", 0.0), low=0.0,
+                            strict=False),  # fmt: skip
+    )
+
+
+def _follower_id(c: _Checker, key: str, value: Any, n: int) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= n:
+        raise c.fail(key, value, f"a follower id between 1 and {n}")
+    return int(value)
+
+
+def _graph(c: _Checker, value: Any, n: int) -> GraphSpec:
+    g = c.table("graph", value, {"edges", "directed", "leader", "weights", "leader_weights"})
+    edges_raw = g.get("edges", [])
+    if not isinstance(edges_raw, list):
+        raise c.fail("graph.edges", edges_raw, "a list of [i, j] follower-id pairs")
+    edges = []
+    for k, e in enumerate(edges_raw):
+        key = f"graph.edges[{k}]"
+        if not isinstance(e, list | tuple) or len(e) != 2:
+            raise c.fail(key, e, "a pair [i, j] of follower ids")
+        i, j = (_follower_id(c, key, v, n) for v in e)
+        if i == j:
+            raise c.fail(key, e, "two different follower ids (no self-loops)")
+        edges.append((i, j))
+    directed = c.boolean("graph.directed", g.get("directed", False))
+    if "leader" not in g:
+        raise ScenarioError(f"{c.source}: missing required key 'graph.leader' (the followers "
+                            "that receive the leader's state)", key="graph.leader")  # fmt: skip
+    lead_raw = g["leader"]
+    if not isinstance(lead_raw, list) or not lead_raw:
+        raise c.fail("graph.leader", lead_raw, "a non-empty list of follower ids")
+    leader = tuple(_follower_id(c, "graph.leader", v, n) for v in lead_raw)
+    if len(set(leader)) != len(leader):
+        raise c.fail("graph.leader", lead_raw, "follower ids without repeats")
+
+    def weights(key: str, raw_w: Any, m: int, what: str) -> tuple[float, ...]:
+        if isinstance(raw_w, list):
+            if len(raw_w) != m:
+                raise c.fail(key, raw_w, f"a positive number or a list of {m} ({what})")
+            return tuple(c.number(f"{key}[{i}]", w, low=0.0) for i, w in enumerate(raw_w))
+        return (c.number(key, raw_w, low=0.0),) * m
+
+    return GraphSpec(
+        edges=tuple(edges),
+        directed=directed,
+        leader=leader,
+        weights=weights("graph.weights", g.get("weights", 1.0), len(edges), "one per edge"),
+        leader_weights=weights("graph.leader_weights", g.get("leader_weights", 1.0),
+                               len(leader), "one per graph.leader entry"),  # fmt: skip
+    )
+
+
+def _leader(c: _Checker, value: Any) -> LeaderSpec:
+    t = c.table("leader", value, {"trajectory"} | set().union(*_LEADER_KEYS.values()))
+    kind = t.get("trajectory")
+    if kind not in _LEADER_KEYS:
+        raise c.fail("leader.trajectory", kind, "one of " + ", ".join(repr(k) for k in _LEADER_KEYS))
+    allowed = _LEADER_KEYS[kind]
+    for k in t:
+        if k != "trajectory" and k not in allowed:
+            raise ScenarioError(
+                f"{c.source}: unknown key 'leader.{k}' for trajectory {kind!r} (allowed: "
+                f"{', '.join(sorted(allowed))})",
+                key=f"leader.{k}",
+            )
+    for k in _LEADER_REQUIRED[kind]:
+        if k not in t:
+            raise ScenarioError(
+                f"{c.source}: missing key 'leader.{k}' (trajectory {kind!r} needs "
+                f"{', '.join(sorted(_LEADER_REQUIRED[kind]))})",
+                key=f"leader.{k}",
+            )
+    params: dict[str, Any] = {}
+    for k, v in t.items():
+        key = f"leader.{k}"
+        if k == "trajectory":
+            continue
+        if k in ("start", "center", "velocity"):
+            params[k] = c.point(key, v)
+        elif k == "points":
+            params[k] = c.points(key, v, min_len=2 if kind == "waypoints" else 1)
+        elif k == "amplitude":
+            params[k] = c.number(key, v)
+        else:  # radius, period, speed
+            params[k] = c.number(key, v, low=0.0)
+    return LeaderSpec(trajectory=kind, params=params)
+
+
+def _formation(c: _Checker, value: Any, n: int, duration: float) -> FormationSpec:
+    f = c.table("formation", value, {"offsets", "changes"})
+    if "offsets" not in f:
+        raise ScenarioError(f"{c.source}: missing required key 'formation.offsets'",
+                            key="formation.offsets")  # fmt: skip
+    offsets = c.points("formation.offsets", f["offsets"], n)
+    changes_raw = f.get("changes", [])
+    if not isinstance(changes_raw, list):
+        raise c.fail("formation.changes", changes_raw, "an array of tables [[formation.changes]]")
+    changes = []
+    last = 0.0
+    for k, ch in enumerate(changes_raw):
+        key = f"formation.changes[{k}]"
+        ch = c.table(key, ch, {"time", "offsets"})
+        for req in ("time", "offsets"):
+            if req not in ch:
+                raise ScenarioError(f"{c.source}: missing key '{key}.{req}'", key=f"{key}.{req}")
+        t = c.number(f"{key}.time", ch["time"], low=last, high=duration)
+        changes.append((t, c.points(f"{key}.offsets", ch["offsets"], n)))
+        last = t
+    return FormationSpec(offsets=offsets, changes=tuple(changes))
+
+
+def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
+    if not isinstance(value, list):
+        raise c.fail("obstacles", value, "an array of tables [[obstacles]] with vertices")
+    out = []
+    for k, ob in enumerate(value):
+        key = f"obstacles[{k}]"
+        ob = c.table(key, ob, {"vertices"})
+        if "vertices" not in ob:
+            raise ScenarioError(f"{c.source}: missing key '{key}.vertices'",
+                                key=f"{key}.vertices")  # fmt: skip
+        out.append(c.points(f"{key}.vertices", ob["vertices"], min_len=2))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- graph
+
+
+def _adjacency(spec: GraphSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (n, n) with ``A[i, j] > 0`` iff follower i receives from j, and ``b`` (n,)."""
+    a = np.zeros((n, n))
+    for (i, j), w in zip(spec.edges, spec.weights):
+        if spec.directed:  # [j, i] means j sends to i
+            a[j - 1, i - 1] = w
+        else:
+            a[i - 1, j - 1] = a[j - 1, i - 1] = w
+    b = np.zeros(n)
+    for i, w in zip(spec.leader, spec.leader_weights):
+        b[i - 1] = w
+    return a, b
+
+
+def _unreachable(spec: GraphSpec, n: int) -> list[int]:
+    """Follower ids (1-based) the leader cannot reach along the information flow."""
+    a, b = _adjacency(spec, n)
+    seen = set(np.flatnonzero(b > 0).tolist())
+    frontier = list(seen)
+    while frontier:
+        j = frontier.pop()
+        for i in np.flatnonzero(a[:, j] > 0).tolist():  # j sends to i
+            if i not in seen:
+                seen.add(i)
+                frontier.append(i)
+    return [i + 1 for i in range(n) if i not in seen]
+
+
+def _check_spanning_tree(spec: GraphSpec, n: int, source: str) -> None:
+    missing = _unreachable(spec, n)
+    if missing:
+        ids = ", ".join(str(i) for i in missing)
+        raise GraphError(
+            f"{source}: graph: follower{'s' if len(missing) > 1 else ''} {ids} cannot be reached "
+            "from the leader (no spanning tree rooted at the leader); add edges from reachable "
+            "followers or list them in graph.leader",
+            unreachable=missing,
+        )
+
+
+def _build_topology(spec: GraphSpec, n: int) -> Any:
+    from .graph import Topology
+
+    a, b = _adjacency(spec, n)
+    return Topology.from_matrices(a, b)
