@@ -336,15 +336,49 @@ class Topology:
     def from_adjacency(
         cls, adjacency: ArrayLike | sp.spmatrix, pinning: ArrayLike | Mapping[int, float]
     ) -> Topology:
-        """Build from an adjacency matrix ``A`` (N, N) (``A[i, j] = a_ij``, row i receives
-        from column j; dense or sparse) and the pinning gains."""
-        a = sp.coo_matrix(adjacency, dtype=np.float64)
-        if a.shape[0] != a.shape[1]:
-            raise GraphError(f"adjacency: expected a square matrix, got shape {a.shape}")
-        keep = a.data != 0
-        rows, cols, data = a.row[keep], a.col[keep], a.data[keep]
-        directed_edges = np.column_stack([cols + 1, rows + 1])  # (j, i): j sends to i
-        return cls(a.shape[0], directed_edges, pinning, weights=data, directed=True)
+        """Build from an adjacency matrix and the pinning gains.
+
+        Parameters
+        ----------
+        adjacency : array_like or scipy.sparse matrix, shape (N, N)
+            ``adjacency[i, j] = a_ij >= 0``: row i receives from column j (0-based indices).
+            A symmetric matrix gives an undirected topology.
+        pinning : array_like, shape (N,), or mapping {id: gain}
+            Leader gains ``b_i >= 0``.
+        """
+        try:
+            a = sp.coo_matrix(adjacency, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise GraphError(f"adjacency: expected an (N, N) matrix, got {adjacency!r}") from exc
+        if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
+            raise GraphError(f"adjacency: expected a square (N, N) matrix, got shape {a.shape}")
+        a.sum_duplicates()
+        if not np.all(np.isfinite(a.data)) or np.any(a.data < 0):
+            k = np.flatnonzero(~np.isfinite(a.data) | (a.data < 0))[0]
+            raise GraphError(
+                f"adjacency: entry [{a.row[k]}, {a.col[k]}] (0-based) is {a.data[k]}; "
+                "expected finite weights >= 0"
+            )
+        diag = np.flatnonzero((a.row == a.col) & (a.data != 0))
+        if diag.size:
+            k = diag[0]
+            raise GraphError(
+                f"adjacency: diagonal entry [{a.row[k]}, {a.col[k]}] is {a.data[k]}; "
+                f"follower {a.row[k] + 1} cannot receive from itself"
+            )
+        n = a.shape[0]
+        csr = a.tocsr()
+        csr.eliminate_zeros()
+        if (csr != csr.T).nnz == 0:
+            upper = sp.triu(csr, k=1).tocoo()
+            return cls(n, np.column_stack([upper.row + 1, upper.col + 1]), pinning,
+                       weights=upper.data)
+        c = csr.tocoo()
+        directed_edges = np.column_stack([c.col + 1, c.row + 1])  # (j, i): j sends to i
+        return cls(n, directed_edges, pinning, weights=c.data, directed=True)
+
+    #: Alias of :meth:`from_adjacency` (the scenario loader's name).
+    from_matrices = from_adjacency
 
 
 # ---------------------------------------------------------------------- builders
