@@ -21,7 +21,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -534,7 +534,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
         source=source, raw=raw,
     )  # fmt: skip
     if graph is not None:
-        _check_spanning_tree(graph, n, source)
+        _check_graph(graph, n, source)
     return scenario
 
 
@@ -630,7 +630,8 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
     t = c.table("leader", value, {"trajectory"} | set().union(*_LEADER_KEYS.values()))
     kind = t.get("trajectory")
     if kind not in _LEADER_KEYS:
-        raise c.fail("leader.trajectory", kind, "one of " + ", ".join(repr(k) for k in _LEADER_KEYS))
+        kinds = ", ".join(repr(k) for k in _LEADER_KEYS)
+        raise c.fail("leader.trajectory", kind, f"one of {kinds}")
     allowed = _LEADER_KEYS[kind]
     for k in t:
         if k != "trajectory" and k not in allowed:
@@ -702,36 +703,25 @@ def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
 # --------------------------------------------------------------------------- graph
 
 
-def _adjacency(spec: GraphSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """``A`` (n, n) with ``A[i, j] > 0`` iff follower i receives from j, and ``b`` (n,)."""
-    a = np.zeros((n, n))
-    for (i, j), w in zip(spec.edges, spec.weights):
-        if spec.directed:  # [j, i] means j sends to i
-            a[j - 1, i - 1] = w
-        else:
-            a[i - 1, j - 1] = a[j - 1, i - 1] = w
+def _build_topology(spec: GraphSpec, n: int) -> Any:
+    """The ``orcaform.graph.Topology`` of ``spec`` (leader gains from ``leader_weights``)."""
+    from .graph import Topology
+
     b = np.zeros(n)
     for i, w in zip(spec.leader, spec.leader_weights):
         b[i - 1] = w
-    return a, b
+    edges = np.array(spec.edges, dtype=np.int64).reshape(-1, 2)
+    return Topology(n, edges, b, weights=np.array(spec.weights), directed=spec.directed)
 
 
-def _unreachable(spec: GraphSpec, n: int) -> list[int]:
-    """Follower ids (1-based) the leader cannot reach along the information flow."""
-    a, b = _adjacency(spec, n)
-    seen = set(np.flatnonzero(b > 0).tolist())
-    frontier = list(seen)
-    while frontier:
-        j = frontier.pop()
-        for i in np.flatnonzero(a[:, j] > 0).tolist():  # j sends to i
-            if i not in seen:
-                seen.add(i)
-                frontier.append(i)
-    return [i + 1 for i in range(n) if i not in seen]
-
-
-def _check_spanning_tree(spec: GraphSpec, n: int, source: str) -> None:
-    missing = _unreachable(spec, n)
+def _check_graph(spec: GraphSpec, n: int, source: str) -> None:
+    """Build the topology once (its own checks, e.g. duplicate edges) and require a spanning
+    tree rooted at the leader, naming the followers it cannot reach."""
+    try:
+        topo = _build_topology(spec, n)
+    except GraphError as exc:
+        raise GraphError(f"{source}: graph: {exc}") from None
+    missing = list(topo.unreachable())
     if missing:
         ids = ", ".join(str(i) for i in missing)
         raise GraphError(
@@ -740,10 +730,3 @@ def _check_spanning_tree(spec: GraphSpec, n: int, source: str) -> None:
             "followers or list them in graph.leader",
             unreachable=missing,
         )
-
-
-def _build_topology(spec: GraphSpec, n: int) -> Any:
-    from .graph import Topology
-
-    a, b = _adjacency(spec, n)
-    return Topology.from_matrices(a, b)
