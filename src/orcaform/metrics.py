@@ -1,0 +1,351 @@
+"""Metrics of a run: safety, formation quality, effort and deadlock.
+
+:func:`compute_metrics` turns a :class:`~orcaform.simulation.SimulationResult` into a JSON-able
+dict (``metrics.json``).  Everything is measured on the recorded rows (all steps unless the
+scenario sets ``record_every > 1``).  Keys:
+
+``min_clearance`` (m)
+    Minimum over rows and agent pairs of ``distance - (r_i + r_j)``; ``>= 0`` means no two
+    agents ever overlap.  ``min_clearance_time``, ``min_clearance_pair`` (1-based ids).
+``collisions``
+    Number of (row, pair) combinations with negative clearance; ``first_collision_time``.
+``min_obstacle_clearance`` (m)
+    Minimum over rows and agents of the distance to the nearest obstacle edge minus the
+    radius (negative inside a solid obstacle); ``obstacle_collisions`` counts (row, agent).
+``formation_error_max``, ``formation_error_rms`` (m)
+    Max and RMS over agents of ``|P_i - P_L - H_i|`` at the end (goal scenarios: the
+    distance to the goal).  ``phases`` holds the same at the end of each formation phase,
+    with the phase's ``settle_time``.
+``settle_time`` (s)
+    For the first phase (after the start); ``settle_times`` lists one per phase: the time
+    from the phase start until every agent is within ``settle_tolerance`` of its slot and
+    stays there until the phase ends (``None`` when that never happens).
+``path_length_max``, ``path_length_mean``, ``path_length`` (per agent, m); ``peak_speed``
+(m/s); ``peak_acceleration`` (m/s², largest ``|dV| / dt`` between rows).
+``deadlock``
+    True when some agent is farther than ``deadlock_distance`` from its slot (goal) and
+    moves slower than ``deadlock_speed`` *relative to its slot* (``|V - V_L|``) for longer
+    than ``deadlock_time``: ORCA's known failure in symmetric crowds.
+    ``deadlock_agents`` (1-based), ``deadlock_first_time`` and ``deadlock_episodes``
+    (``agent, start, end`` of each such stretch) say which and when.
+
+Tolerances come from the scenario's ``[metrics]`` table (defaults in
+``orcaform.scenario.METRICS_DEFAULTS``) or the keyword arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numba import njit
+
+from .config import KERNEL_FLAGS
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .simulation import SimulationResult
+
+__all__ = ["compute_metrics", "obstacle_clearance", "pair_clearance"]
+
+_MAX_EPISODES = 100
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(**KERNEL_FLAGS)
+def _pair_clearance_kernel(pos, radius, min_out, pair_out, count_out):
+    """Per row: min clearance over pairs, its pair, and the number of overlapping pairs."""
+    T, n = pos.shape[0], pos.shape[1]
+    for t in range(T):
+        best = np.inf
+        bi = -1
+        bj = -1
+        cnt = 0
+        for i in range(n):
+            xi = pos[t, i, 0]
+            yi = pos[t, i, 1]
+            ri = radius[i]
+            for j in range(i + 1, n):
+                dx = pos[t, j, 0] - xi
+                dy = pos[t, j, 1] - yi
+                c = math.sqrt(dx * dx + dy * dy) - (ri + radius[j])
+                if c < 0.0:
+                    cnt += 1
+                if c < best:
+                    best = c
+                    bi = i
+                    bj = j
+        min_out[t] = best
+        pair_out[t, 0] = bi
+        pair_out[t, 1] = bj
+        count_out[t] = cnt
+
+
+@njit(**KERNEL_FLAGS)
+def _obstacle_clearance_kernel(pos, radius, ax, ay, bx, by, poly, solid_inside, n_poly, out):
+    """out[t, i] = signed distance from agent i to the obstacles minus its radius."""
+    T, n = pos.shape[0], pos.shape[1]
+    m = ax.shape[0]
+    dist = np.empty(n_poly)
+    inside = np.empty(n_poly, dtype=np.bool_)
+    for t in range(T):
+        for i in range(n):
+            px = pos[t, i, 0]
+            py = pos[t, i, 1]
+            for q in range(n_poly):
+                dist[q] = np.inf
+                inside[q] = False
+            for e in range(m):
+                q = poly[e]
+                ex = bx[e] - ax[e]
+                ey = by[e] - ay[e]
+                len_sq = ex * ex + ey * ey
+                s = 0.0
+                if len_sq > 0.0:
+                    s = ((px - ax[e]) * ex + (py - ay[e]) * ey) / len_sq
+                    s = min(1.0, max(0.0, s))
+                dx = px - (ax[e] + s * ex)
+                dy = py - (ay[e] + s * ey)
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < dist[q]:
+                    dist[q] = d
+                # even-odd rule (ray toward +x)
+                if (ay[e] > py) != (by[e] > py):
+                    xc = ax[e] + (py - ay[e]) * ex / ey
+                    if px < xc:
+                        inside[q] = not inside[q]
+            best = np.inf
+            for q in range(n_poly):
+                d = dist[q]
+                if solid_inside[q] >= 0 and inside[q] == (solid_inside[q] == 1):
+                    d = -d
+                if d < best:
+                    best = d
+            out[t, i] = best - radius[i]
+
+
+# --------------------------------------------------------------------------- wrappers
+
+
+def pair_clearance(positions: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Minimum pairwise clearance of each row.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (T, n, 2)
+        Positions (m).
+    radius : ndarray, shape (n,)
+        Radii (m).
+
+    Returns
+    -------
+    min_clearance : ndarray, shape (T,)
+        ``min_{i<j} |p_i - p_j| - r_i - r_j`` per row (inf when ``n < 2``).
+    pair : ndarray, shape (T, 2), int64
+        The 0-based pair achieving it (-1 when ``n < 2``).
+    overlaps : ndarray, shape (T,), int64
+        Number of pairs with negative clearance per row.
+    """
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    T = pos.shape[0]
+    mins = np.empty(T)
+    pairs = np.empty((T, 2), dtype=np.int64)
+    counts = np.empty(T, dtype=np.int64)
+    _pair_clearance_kernel(pos, np.ascontiguousarray(radius, dtype=np.float64), mins, pairs,
+                           counts)  # fmt: skip
+    return mins, pairs, counts
+
+
+def obstacle_clearance(
+    positions: np.ndarray, radius: np.ndarray, polygons: list[np.ndarray] | tuple
+) -> np.ndarray:
+    """Signed clearance of every agent to the obstacles, shape (T, n) (m).
+
+    Distance to the nearest obstacle edge minus the agent's radius; the distance counts
+    negative inside a solid region.  Polygons follow RVO2: counter-clockwise = solid inside,
+    clockwise = solid outside (agents kept inside), two vertices = a segment (no inside).
+    Returns ``+inf`` everywhere when there are no obstacles.
+    """
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    T, n = pos.shape[:2]
+    if not polygons:
+        return np.full((T, n), np.inf)
+    ax, ay, bx, by, poly, solid = [], [], [], [], [], []
+    for q, verts in enumerate(polygons):
+        v = np.asarray(verts, dtype=np.float64)
+        k = v.shape[0]
+        edges = [(0, 1)] if k == 2 else [(a, (a + 1) % k) for a in range(k)]
+        for a, b in edges:
+            ax.append(v[a, 0])
+            ay.append(v[a, 1])
+            bx.append(v[b, 0])
+            by.append(v[b, 1])
+            poly.append(q)
+        if k == 2:
+            solid.append(-1)
+        else:
+            area2 = float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
+            solid.append(1 if area2 > 0 else 0)
+    out = np.empty((T, n))
+    arr = [np.array(x, dtype=np.float64) for x in (ax, ay, bx, by)]
+    _obstacle_clearance_kernel(
+        pos, np.ascontiguousarray(radius, dtype=np.float64), *arr,
+        np.array(poly, dtype=np.int64), np.array(solid, dtype=np.int64), len(polygons), out,
+    )  # fmt: skip
+    return out
+
+
+def _json_float(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs of True in a 1-D bool array as (first, last) index pairs."""
+    if not mask.any():
+        return []
+    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    d = np.diff(m)
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1) - 1
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def _settle_index(ok: np.ndarray) -> int | None:
+    """First index from which ``ok`` stays True to the end (None if the last is False)."""
+    if ok.size == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return 0 if bad.size == 0 else int(bad[-1]) + 1
+
+
+def compute_metrics(
+    result: SimulationResult,
+    *,
+    settle_tolerance: float | None = None,
+    deadlock_distance: float | None = None,
+    deadlock_speed: float | None = None,
+    deadlock_time: float | None = None,
+) -> dict[str, Any]:
+    """Metrics of one run as a JSON-able dict (see the module docstring for the keys).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    settle_tolerance, deadlock_distance, deadlock_speed, deadlock_time : float, optional
+        Override the scenario's ``[metrics]`` tolerances (m, m, m/s, s).
+
+    Returns
+    -------
+    dict
+        Flat scalars where possible (``None`` stands for "never" / "not applicable").
+    """
+    sc = result.scenario
+    tol = sc.metrics.settle_tolerance if settle_tolerance is None else float(settle_tolerance)
+    dl_dist = sc.metrics.deadlock_distance if deadlock_distance is None else deadlock_distance
+    dl_speed = sc.metrics.deadlock_speed if deadlock_speed is None else deadlock_speed
+    dl_time = sc.metrics.deadlock_time if deadlock_time is None else deadlock_time
+
+    time = result.time
+    pos, vel = result.positions, result.velocities
+    T, n = pos.shape[:2]
+    out: dict[str, Any] = {
+        "scenario": sc.name,
+        "kind": "formation" if sc.is_formation else "goals",
+        "n_agents": n,
+        "n_steps": int(result.step[-1]),
+        "dt": sc.dt,
+        "duration": float(time[-1]),
+        "recorded_rows": T,
+        "collision_avoidance": bool(result.collision_avoidance),
+        "seed": sc.seed,
+    }
+
+    # ---- safety between agents
+    mins, pairs, counts = pair_clearance(pos, result.radius)
+    k = int(np.argmin(mins)) if n >= 2 else 0
+    out["min_clearance"] = _json_float(mins[k]) if n >= 2 else None
+    out["min_clearance_time"] = float(time[k]) if n >= 2 else None
+    out["min_clearance_pair"] = [int(pairs[k, 0]) + 1, int(pairs[k, 1]) + 1] if n >= 2 else None
+    out["collisions"] = int(counts.sum())
+    hit = np.flatnonzero(counts > 0)
+    out["first_collision_time"] = float(time[hit[0]]) if hit.size else None
+    out["collision_rows"] = int(hit.size)
+
+    # ---- safety against obstacles
+    if sc.obstacles:
+        oc = obstacle_clearance(pos, result.radius, list(sc.obstacles))
+        t_o, i_o = np.unravel_index(int(np.argmin(oc)), oc.shape)
+        out["min_obstacle_clearance"] = _json_float(oc[t_o, i_o])
+        out["min_obstacle_clearance_time"] = float(time[t_o])
+        out["min_obstacle_clearance_agent"] = int(i_o) + 1
+        out["obstacle_collisions"] = int((oc < 0).sum())
+    else:
+        out["min_obstacle_clearance"] = None
+        out["obstacle_collisions"] = 0
+
+    # ---- formation (or goal) error, per phase
+    err = np.hypot(*np.moveaxis(result.formation_error, -1, 0))  # (T, n)
+    boundaries = [0] + [int(np.searchsorted(time, tc - 1e-9 * sc.dt)) for tc in result.change_times]
+    boundaries.append(T)
+    phases = []
+    for j in range(len(boundaries) - 1):
+        a, b = boundaries[j], boundaries[j + 1]
+        if b <= a:
+            continue
+        seg = err[a:b]
+        s_idx = _settle_index(np.all(seg <= tol, axis=1))
+        settle = None if s_idx is None else round(float(time[a + s_idx] - time[a]), 9)
+        phases.append(
+            {
+                "start": float(time[a]),
+                "end": float(time[b - 1]),
+                "error_max_end": float(seg[-1].max()),
+                "error_rms_end": float(np.sqrt(np.mean(seg[-1] ** 2))),
+                "error_peak": float(seg.max()),
+                "settle_time": settle,
+            }
+        )
+    out["formation_error_max"] = float(err[-1].max())
+    out["formation_error_rms"] = float(np.sqrt(np.mean(err[-1] ** 2)))
+    out["settle_tolerance"] = tol
+    out["settle_time"] = phases[0]["settle_time"] if phases else None
+    out["settle_times"] = [p["settle_time"] for p in phases]
+    if len(phases) > 1:
+        out["formation_error_max_before_change"] = phases[0]["error_max_end"]
+    out["phases"] = phases
+
+    # ---- effort
+    steps = np.hypot(*np.moveaxis(np.diff(pos, axis=0), -1, 0))  # (T-1, n)
+    path = steps.sum(axis=0)
+    out["path_length"] = [float(x) for x in path]
+    out["path_length_max"] = float(path.max())
+    out["path_length_mean"] = float(path.mean())
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    out["peak_speed"] = float(speed.max())
+    if T > 1:
+        dv = np.hypot(*np.moveaxis(np.diff(vel, axis=0), -1, 0)) / np.diff(time)[:, None]
+        out["peak_acceleration"] = float(dv.max())
+    else:
+        out["peak_acceleration"] = 0.0
+
+    # ---- deadlock: far from the slot and (nearly) still relative to it, for long enough
+    rel_speed = np.hypot(*np.moveaxis(vel - result.leader_velocity[:, None, :], -1, 0))
+    stuck = (err > dl_dist) & (rel_speed < dl_speed)
+    episodes = []
+    for i in range(n):
+        for a, b in _runs(stuck[:, i]):
+            if time[b] - time[a] > dl_time:
+                episodes.append({"agent": i + 1, "start": float(time[a]), "end": float(time[b])})
+    episodes.sort(key=lambda e: (e["start"], e["agent"]))
+    out["deadlock"] = bool(episodes)
+    out["deadlock_agents"] = sorted({e["agent"] for e in episodes})
+    out["deadlock_first_time"] = episodes[0]["start"] if episodes else None
+    out["deadlock_episodes"] = episodes[:_MAX_EPISODES]
+    out["deadlock_criteria"] = {
+        "distance": float(dl_dist), "speed": float(dl_speed), "time": float(dl_time),
+    }  # fmt: skip
+    out["wall_time"] = float(result.wall_time)
+    return out

@@ -1,0 +1,401 @@
+"""The hybrid simulation: consensus formation control feeding ORCA.
+
+One step, from one snapshot of all agents (RVO2's two-phase step):
+
+1. the formation controller gives each follower an acceleration ``u`` (goal scenarios: the
+   preferred velocity heads straight for the goal instead);
+2. the preferred velocity is ``v_pref = V + u dt`` (plus the optional tiny random perturbation),
+   clamped to each agent's ``max_speed``;
+3. ORCA turns the preferred velocities into collision-free ones, ``v_new`` (with collision
+   avoidance off, ``v_new = v_pref``: pure formation control);
+4. every agent is updated: ``V <- v_new``, ``P <- P + v_new dt``.
+
+With avoidance off and speeds below ``max_speed`` this is exactly the linear discrete closed
+loop ``e_{k+1} = A_d e_k`` of :func:`orcaform.stability.discrete_matrix` (``V += u dt`` first,
+then ``P += V dt``).
+
+Shape convention of :class:`SimulationResult`: ``T`` recorded rows, row 0 the initial state,
+then one row per ``record_every`` steps (the last step is always recorded); ``n`` agents; time
+series of per-agent vectors are ``(T, n, 2)`` float64, of leader vectors ``(T, 2)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .io import atomic_save_npz
+from .scenario import Scenario, load_scenario
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+
+__all__ = ["Simulation", "SimulationResult", "clamp_speed", "goal_velocities", "run_scenario"]
+
+
+# --------------------------------------------------------------------------- small pieces
+
+
+def clamp_speed(velocities: np.ndarray, max_speed: np.ndarray) -> np.ndarray:
+    """Scale each velocity down to at most its agent's ``max_speed``.
+
+    Parameters
+    ----------
+    velocities : ndarray, shape (n, 2)
+        Velocities (m/s).
+    max_speed : ndarray, shape (n,)
+        Speed limits (m/s).
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        A new array; rows already within the limit are unchanged bit for bit.
+    """
+    speed = np.hypot(velocities[:, 0], velocities[:, 1])
+    over = speed > max_speed
+    out = velocities.copy()
+    if over.any():
+        out[over] *= (max_speed[over] / speed[over])[:, None]
+    return out
+
+
+def goal_velocities(
+    positions: np.ndarray, goals: np.ndarray, pref_speed: np.ndarray, dt: float
+) -> np.ndarray:
+    """Preferred velocities straight toward the goals (pure-ORCA scenarios).
+
+    ``v = s g / |g|`` when ``|g| > s dt``, else ``g / dt`` (arrive exactly in one step), with
+    ``g = goal - position`` and ``s`` the preferred speed.
+
+    Parameters
+    ----------
+    positions, goals : ndarray, shape (n, 2)
+        Positions and goals (m).
+    pref_speed : ndarray, shape (n,)
+        Preferred speeds (m/s).
+    dt : float
+        Time step (s).
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Preferred velocities (m/s).
+    """
+    g = goals - positions
+    dist = np.hypot(g[:, 0], g[:, 1])
+    far = dist > pref_speed * dt
+    out = g / dt
+    out[far] = g[far] * (pref_speed[far] / dist[far])[:, None]
+    return out
+
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclass
+class SimulationResult:
+    """Arrays of one run.  ``T`` recorded rows (row 0 = initial state), ``n`` agents.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario that was run.
+    time : ndarray, shape (T,)
+        Time of each row (s).
+    step : ndarray, shape (T,), int64
+        Step index of each row (``time = step * dt``).
+    positions, velocities : ndarray, shape (T, n, 2)
+        State at each row (m, m/s).
+    pref_velocities : ndarray, shape (T, n, 2)
+        Preferred velocity computed from the state of that row (the input of the ORCA step
+        that leaves it; for the last row, what the next step would have used).
+    leader_position, leader_velocity : ndarray, shape (T, 2)
+        The (virtual) leader; zeros in goal scenarios.
+    offsets : ndarray, shape (T, n, 2)
+        Offsets ``H`` in force at each row; in goal scenarios, the goals relative to the
+        origin (so that ``formation_error`` is the distance vector to the goal).
+    radius : ndarray, shape (n,)
+        Agent radii (m).
+    collision_avoidance : bool
+        Whether ORCA was on.
+    change_times : ndarray, shape (c,)
+        Times (s) at which the formation changed.
+    """
+
+    scenario: Scenario
+    time: np.ndarray
+    step: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    pref_velocities: np.ndarray
+    leader_position: np.ndarray
+    leader_velocity: np.ndarray
+    offsets: np.ndarray
+    radius: np.ndarray
+    collision_avoidance: bool
+    change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    wall_time: float = 0.0
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents ``n``."""
+        return int(self.positions.shape[1])
+
+    @property
+    def dt(self) -> float:
+        """Simulation time step (s)."""
+        return float(self.scenario.dt)
+
+    @property
+    def formation_error(self) -> np.ndarray:
+        """Position tracking error ``e_P = P - P_L - H``, shape (T, n, 2) (m)."""
+        return self.positions - self.leader_position[:, None, :] - self.offsets
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays written to ``trajectory.npz`` (names as in the file)."""
+        return {
+            "time": self.time,
+            "step": self.step,
+            "positions": self.positions,
+            "velocities": self.velocities,
+            "pref_velocities": self.pref_velocities,
+            "leader_position": self.leader_position,
+            "leader_velocity": self.leader_velocity,
+            "offsets": self.offsets,
+            "radius": self.radius,
+            "change_times": self.change_times,
+            "dt": np.float64(self.dt),
+            "collision_avoidance": np.bool_(self.collision_avoidance),
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the arrays to ``path`` (an ``.npz`` file) atomically; return the path.
+
+        The same scenario and seed give a bit-identical file.
+        """
+        return atomic_save_npz(path, **self.arrays())
+
+    def to_pandas(self) -> pd.DataFrame:
+        """Tidy table, one row per (recorded time, agent).
+
+        Columns: ``time, step, agent`` (1-based), ``x, y, vx, vy, pvx, pvy`` (state and
+        preferred velocity), ``ex, ey`` (formation error), ``leader_x, leader_y``.
+        """
+        import pandas as pd
+
+        T, n = self.positions.shape[:2]
+        err = self.formation_error
+        return pd.DataFrame(
+            {
+                "time": np.repeat(self.time, n),
+                "step": np.repeat(self.step, n),
+                "agent": np.tile(np.arange(1, n + 1), T),
+                "x": self.positions[..., 0].ravel(),
+                "y": self.positions[..., 1].ravel(),
+                "vx": self.velocities[..., 0].ravel(),
+                "vy": self.velocities[..., 1].ravel(),
+                "pvx": self.pref_velocities[..., 0].ravel(),
+                "pvy": self.pref_velocities[..., 1].ravel(),
+                "ex": err[..., 0].ravel(),
+                "ey": err[..., 1].ravel(),
+                "leader_x": np.repeat(self.leader_position[:, 0], n),
+                "leader_y": np.repeat(self.leader_position[:, 1], n),
+            }
+        )
+
+    def metrics(self) -> dict[str, Any]:
+        """:func:`orcaform.metrics.compute_metrics` of this run."""
+        from .metrics import compute_metrics
+
+        return compute_metrics(self)
+
+    def plot(self, kind: str = "trajectories", **kw: Any) -> Any:
+        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4) or ``"errors"`` (Fig. 5).
+
+        Returns the matplotlib ``Figure``; ``kw`` goes to the :mod:`orcaform.viz` function.
+        """
+        from . import viz
+
+        if kind == "trajectories":
+            return viz.plot_trajectories(self, **kw)
+        if kind == "errors":
+            return viz.plot_errors(self, **kw)
+        from .errors import InputError
+
+        raise InputError(f"kind = {kind!r}: expected 'trajectories' or 'errors'")
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
+    """A function ``(P, V, v_pref) -> v_new`` running ORCA with the scenario's parameters."""
+    from .orca import api
+
+    a = scenario.agents
+    params = {
+        "time_step": scenario.dt,
+        "radius": a.radius,
+        "max_speed": a.max_speed,
+        "neighbor_dist": a.neighbor_dist,
+        "max_neighbors": a.max_neighbors,
+        "time_horizon": a.time_horizon,
+        "time_horizon_obst": a.time_horizon_obst,
+        "obstacles": scenario.obstacle_set(),
+    }
+    # A pre-validated entry point (validation done once, kernels called directly) when the
+    # ORCA module offers one; otherwise the validating public function.
+    prepare = getattr(api, "prepare", None)
+    if prepare is not None:
+        return prepare(n=scenario.n_agents, **params)
+    compute = api.compute_velocities
+
+    def step(p: np.ndarray, v: np.ndarray, vp: np.ndarray) -> np.ndarray:
+        return compute(p, v, vp, **params)
+
+    return step
+
+
+class Simulation:
+    """Run a scenario with the hybrid method.
+
+    Parameters
+    ----------
+    scenario : Scenario or str or path
+        A loaded scenario, or a name/path for :func:`~orcaform.scenario.load_scenario`.
+    collision_avoidance : bool, optional
+        Override the scenario's ``collision_avoidance.enabled``.
+
+    Examples
+    --------
+    >>> from orcaform import Simulation
+    >>> result = Simulation("paper-1").run()          # doctest: +SKIP
+    >>> result.positions.shape                         # doctest: +SKIP
+    (4001, 4, 2)
+    """
+
+    def __init__(self, scenario: Scenario | str | Path, *, collision_avoidance: bool | None = None):
+        if not isinstance(scenario, Scenario):
+            scenario = load_scenario(scenario)
+        if collision_avoidance is not None and collision_avoidance != scenario.collision_avoidance:
+            scenario = scenario.with_overrides(
+                {"collision_avoidance.enabled": bool(collision_avoidance)}
+            )
+        self.scenario = scenario
+
+    def run(self, progress: bool = False) -> SimulationResult:
+        """Simulate ``scenario.n_steps`` steps and return the recorded arrays.
+
+        Parameters
+        ----------
+        progress : bool
+            Show a tqdm progress bar on stderr (only when stderr is a terminal).
+
+        Returns
+        -------
+        SimulationResult
+        """
+        import time as _time
+
+        t_start = _time.perf_counter()
+        sc = self.scenario
+        a = sc.agents
+        n, dt, n_steps, every = sc.n_agents, sc.dt, sc.n_steps, sc.record_every
+        rng = np.random.default_rng(sc.seed)
+        steps_all = np.arange(n_steps + 1, dtype=np.int64)
+        times_all = steps_all * dt
+
+        if sc.is_formation:
+            from .formation import ConsensusController
+
+            controller = ConsensusController(sc.topology(), sc.k1, sc.k2)
+            lp_all, lv_all, la_all = (
+                np.asarray(x, dtype=np.float64)
+                for x in sc.leader_trajectory().state(times_all)
+            )
+            phase_offsets = [sc.formation.offsets] + [h for _, h in sc.formation.changes]
+            phase_of_step = np.zeros(n_steps + 1, dtype=np.int64)
+            for k_c in sc.change_steps():
+                phase_of_step[k_c:] += 1
+            change_times = np.array([t for t, _ in sc.formation.changes], dtype=np.float64)
+        else:
+            lp_all = lv_all = np.zeros((n_steps + 1, 2))
+            phase_offsets = [a.goals]
+            phase_of_step = np.zeros(n_steps + 1, dtype=np.int64)
+            pref_speed = a.pref_speed if a.pref_speed is not None else a.max_speed
+            change_times = np.zeros(0)
+
+        def preferred(k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+            if sc.is_formation:
+                h = phase_offsets[phase_of_step[k]]
+                u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
+                vp = v + np.asarray(u, dtype=np.float64) * dt
+            else:
+                vp = goal_velocities(p, a.goals, pref_speed, dt)
+            if a.pref_noise > 0.0:
+                # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
+                draw = rng.random((n, 2))
+                ang = 2.0 * np.pi * draw[:, 0]
+                mag = a.pref_noise * draw[:, 1]
+                vp = vp + mag[:, None] * np.column_stack((np.cos(ang), np.sin(ang)))
+            return clamp_speed(vp, a.max_speed)
+
+        orca = _orca_stepper(sc) if sc.collision_avoidance else None
+
+        rec = np.unique(np.concatenate([steps_all[::every], [n_steps]]))
+        T = rec.size
+        pos = np.empty((T, n, 2))
+        vel = np.empty((T, n, 2))
+        pref = np.empty((T, n, 2))
+
+        p = a.positions.copy()
+        v = a.velocities.copy()
+        row = 0
+        bar = _progress_bar(n_steps, sc.name) if progress else None
+        for k in range(n_steps):
+            vp = preferred(k, p, v)
+            if k == rec[row]:
+                pos[row], vel[row], pref[row] = p, v, vp
+                row += 1
+            v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
+            v = v_new
+            p = p + v_new * dt
+            if bar is not None and (k + 1) % 100 == 0:
+                bar.update(100)
+        pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
+        if bar is not None:
+            bar.update(n_steps - bar.n)
+            bar.close()
+
+        offsets = np.stack(phase_offsets)[phase_of_step[rec]]
+        return SimulationResult(
+            scenario=sc,
+            time=times_all[rec],
+            step=rec,
+            positions=pos,
+            velocities=vel,
+            pref_velocities=pref,
+            leader_position=np.ascontiguousarray(lp_all[rec]),
+            leader_velocity=np.ascontiguousarray(lv_all[rec]),
+            offsets=offsets,
+            radius=a.radius.copy(),
+            collision_avoidance=sc.collision_avoidance,
+            change_times=change_times,
+            wall_time=_time.perf_counter() - t_start,
+        )
+
+
+def _progress_bar(total: int, name: str) -> Any:
+    from tqdm.auto import tqdm
+
+    # disable=None: silent when stderr is not a terminal (CI logs, pipes).
+    return tqdm(total=total, desc=name, unit="step", disable=None, leave=False, mininterval=0.5)
+
+
+def run_scenario(scenario: Scenario | str | Path, progress: bool = False) -> SimulationResult:
+    """Load (if needed) and run a scenario: ``Simulation(scenario).run(progress)``."""
+    return Simulation(scenario).run(progress=progress)
