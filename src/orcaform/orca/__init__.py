@@ -1,0 +1,11 @@
+"""ORCA collision avoidance (a float64 re-implementation of RVO2 in numba).
+
+Knows nothing about formations: it maps preferred velocities to collision-free ones.
+"""
+
+from __future__ import annotations
+
+from .api import compute_velocities
+from .obstacles import Obstacles
+
+__all__ = ["Obstacles", "compute_velocities"]

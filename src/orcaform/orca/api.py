@@ -1,0 +1,325 @@
+"""``compute_velocities``: one ORCA step for a whole crowd (RVO2 semantics, float64).
+
+Three tiers, as everywhere in orcaform:
+
+* serial kernels (:mod:`.neighbors`, :mod:`.lines`, :mod:`.obstacle_lines`, :mod:`.lp`) that
+  write into preallocated buffers;
+* :func:`_orca_driver`, an ``@njit(parallel=True)`` loop over chunks of agents in grid order;
+  each chunk allocates its scratch (neighbour lists, ORCA lines, projected lines, obstacle
+  scratch) once and reuses it for all its agents;
+* :func:`compute_velocities`, which validates, coerces (float64, C-contiguous, scalars
+  broadcast to ``(n,)``) and calls the driver.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+from numpy.typing import ArrayLike
+
+from ..config import PARALLEL_FLAGS
+from ..errors import InputError
+from .lines import agent_orca_line
+from .lp import linear_program2, linear_program3
+from .neighbors import build_grid, choose_cell_size, query_agent_neighbors
+from .obstacle_lines import obstacle_orca_lines
+from .obstacles import Obstacles
+
+__all__ = ["compute_velocities", "STAGE_NEIGHBORS", "STAGE_LINES", "STAGE_FULL"]
+
+#: Stages of :func:`_orca_driver` (for profiling: stop after the neighbour search, after the
+#: ORCA lines, or run everything).
+STAGE_NEIGHBORS = 1
+STAGE_LINES = 2
+STAGE_FULL = 3
+
+# Agents per parallel work item: scratch is allocated once per chunk.
+_CHUNK = 64
+
+
+@njit(**PARALLEL_FLAGS)
+def _orca_driver(
+    positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
+    time_horizon, time_horizon_obst, time_step,
+    ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+    ob_tree_right, stage, out,
+):
+    """Parallel ORCA step; writes the new velocities into ``out`` (n, 2).
+
+    All per-agent arrays are ``(n,)`` float64 (``max_neighbors`` int64), already validated.
+    Agents are processed in grid order (neighbours of consecutive agents overlap, so their
+    data is in cache), each result written to its own row, so the answer does not depend on
+    the number of threads.
+    """
+    n = positions.shape[0]
+    if n == 0:
+        return
+    m = ob_point.shape[0]
+    h = choose_cell_size(positions, neighbor_dist, max_neighbors)
+    if h <= 0.0:
+        h = 1.0
+    order, sx, sy, scx, scy, bucket_start, params, iparams = build_grid(positions, h)
+    svx = np.empty(n)
+    svy = np.empty(n)
+    srad = np.empty(n)
+    for s in prange(n):
+        i = order[s]
+        svx[s] = velocities[i, 0]
+        svy[s] = velocities[i, 1]
+        srad[s] = radius[i]
+
+    k_cap = 0
+    for i in range(n):
+        k_cap = max(k_cap, min(max_neighbors[i], n - 1))
+    k_buf = max(k_cap, 1)
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    inv_time_step = 1.0 / time_step
+
+    for c in prange(n_chunks):
+        nbr_slot = np.empty(k_buf, dtype=np.int64)
+        nbr_dsq = np.empty(k_buf)
+        lines = np.empty((m + k_buf, 4))
+        proj_lines = np.empty((m + k_buf, 4))
+        ob_dist = np.empty(max(m, 1))
+        ob_id = np.empty(max(m, 1), dtype=np.int64)
+        ob_stack = np.empty(m + 1, dtype=np.int64)
+        stop = min(n, (c + 1) * _CHUNK)
+        for s in range(c * _CHUNK, stop):
+            i = order[s]
+            nd = neighbor_dist[i]
+            n_nbrs = query_agent_neighbors(
+                s, nd * nd, min(max_neighbors[i], k_cap), order, sx, sy, scx, scy,
+                bucket_start, params, iparams, nbr_slot, nbr_dsq,
+            )
+            if stage == 1:
+                out[i, 0] = n_nbrs
+                out[i, 1] = 0.0
+                continue
+
+            px = sx[s]
+            py = sy[s]
+            vx = svx[s]
+            vy = svy[s]
+            rad = srad[s]
+            speed = max_speed[i]
+            n_obst = 0
+            if m > 0:
+                n_obst = obstacle_orca_lines(
+                    px, py, vx, vy, rad, time_horizon_obst[i], speed,
+                    ob_point, ob_direction, ob_next, ob_prev, ob_convex,
+                    ob_tree_vertex, ob_tree_left, ob_tree_right,
+                    ob_dist, ob_id, ob_stack, lines,
+                )
+            n_lines = n_obst
+            inv_tau = 1.0 / time_horizon[i]
+            for k in range(n_nbrs):
+                t = nbr_slot[k]
+                if agent_orca_line(
+                    px, py, vx, vy, rad, sx[t], sy[t], svx[t], svy[t], srad[t],
+                    inv_tau, inv_time_step, lines, n_lines,
+                ):
+                    n_lines += 1
+            if stage == 2:
+                out[i, 0] = n_lines
+                out[i, 1] = 0.0
+                continue
+
+            fail, rx, ry = linear_program2(
+                lines, n_lines, speed, pref_velocities[i, 0], pref_velocities[i, 1], False
+            )
+            if fail < n_lines:
+                rx, ry = linear_program3(lines, n_lines, n_obst, fail, speed, rx, ry, proj_lines)
+            out[i, 0] = rx
+            out[i, 1] = ry
+
+
+# ---------------------------------------------------------------------------- validation
+def _state_array(value: Any, name: str, n: int | None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"{name} must be a real array of shape (n, 2), got {value!r} ({exc})"
+        ) from None
+    if arr.ndim != 2 or arr.shape[1] != 2 or (n is not None and arr.shape[0] != n):
+        want = "(n, 2)" if n is None else f"({n}, 2)"
+        raise InputError(f"{name} must have shape {want}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        row = int(np.argwhere(~np.isfinite(arr))[0, 0])
+        raise InputError(f"{name} must be finite, row {row} is {arr[row].tolist()}")
+    return np.ascontiguousarray(arr)
+
+
+def _param_array(
+    value: Any, name: str, n: int, *, positive: bool, allow_zero: bool = False
+) -> np.ndarray:
+    """Scalar or (n,) -> (n,) float64, finite, > 0 (or >= 0 when ``allow_zero``)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be a real scalar or an array of shape ({n},), got "
+                         f"{value!r} ({exc})") from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    elif arr.shape != (n,):
+        raise InputError(f"{name} must be a scalar or have shape ({n},), got shape {arr.shape}")
+    bad = ~np.isfinite(arr)
+    if positive:
+        bad |= (arr < 0.0) if allow_zero else (arr <= 0.0)
+    if np.any(bad):
+        j = int(np.flatnonzero(bad)[0])
+        what = ">= 0" if allow_zero else "> 0"
+        where = "" if np.ndim(value) == 0 else f" (agent {j})"
+        raise InputError(f"{name} must be finite and {what}, got {arr[j]!r}{where}")
+    return np.ascontiguousarray(arr)
+
+
+def _count_array(value: Any, name: str, n: int) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.dtype == np.bool_ or not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise InputError(f"{name} must be a non-negative integer or an array of them, got "
+                         f"{value!r}")
+    if arr.ndim == 0:
+        arr = np.full(n, arr)
+    elif arr.shape != (n,):
+        raise InputError(f"{name} must be a scalar or have shape ({n},), got shape {arr.shape}")
+    if np.issubdtype(arr.dtype, np.floating):
+        bad = ~np.isfinite(arr) | (arr != np.round(arr))
+        if np.any(bad):
+            j = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{name} must hold integers, got {arr[j]!r}")
+    bad = arr < 0
+    if np.any(bad):
+        j = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{name} must be >= 0, got {arr[j]!r}")
+    return np.ascontiguousarray(np.minimum(arr, np.iinfo(np.int64).max // 4).astype(np.int64))
+
+
+def _scalar(value: Any, name: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a real number > 0, got {value!r}") from None
+    if np.ndim(value) != 0:
+        raise InputError(f"{name} must be a scalar, got shape {np.shape(value)}")
+    if not (math.isfinite(x) and x > 0.0):
+        raise InputError(f"{name} must be finite and > 0, got {value!r}")
+    return x
+
+
+def _prepare(
+    positions, velocities, pref_velocities, time_step, radius, max_speed, neighbor_dist,
+    max_neighbors, time_horizon, time_horizon_obst, obstacles,
+) -> tuple:
+    pos = _state_array(positions, "positions", None)
+    n = pos.shape[0]
+    vel = _state_array(velocities, "velocities", n)
+    pref = _state_array(pref_velocities, "pref_velocities", n)
+    dt = _scalar(time_step, "time_step")
+    rad = _param_array(radius, "radius", n, positive=True)
+    speed = _param_array(max_speed, "max_speed", n, positive=True, allow_zero=True)
+    nd = _param_array(neighbor_dist, "neighbor_dist", n, positive=True, allow_zero=True)
+    kmax = _count_array(max_neighbors, "max_neighbors", n)
+    tau = _param_array(time_horizon, "time_horizon", n, positive=True)
+    tau_obst = _param_array(time_horizon_obst, "time_horizon_obst", n, positive=True)
+    if obstacles is None:
+        obstacles = _EMPTY
+    elif not isinstance(obstacles, Obstacles):
+        raise InputError(
+            f"obstacles must be an orcaform.orca.Obstacles or None, got {type(obstacles).__name__}"
+        )
+    return (pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, obstacles)
+
+
+_EMPTY = Obstacles.empty()
+
+
+def compute_velocities(
+    positions: ArrayLike,
+    velocities: ArrayLike,
+    pref_velocities: ArrayLike,
+    *,
+    time_step: float,
+    radius: ArrayLike,
+    max_speed: ArrayLike,
+    neighbor_dist: ArrayLike,
+    max_neighbors: ArrayLike,
+    time_horizon: ArrayLike,
+    time_horizon_obst: ArrayLike,
+    obstacles: Obstacles | None = None,
+) -> np.ndarray:
+    """New collision-free velocities of all agents: one RVO2 ``doStep`` without the update.
+
+    Every agent's new velocity is computed from the same snapshot of everybody's state,
+    exactly as RVO2's ``computeNeighbors`` + ``computeNewVelocity`` (float64 instead of RVO2's
+    float32).  The caller then moves the agents (``p += v_new * time_step``).
+
+    Parameters
+    ----------
+    positions : array-like (n, 2)
+        Agent positions (length units, e.g. m).
+    velocities : array-like (n, 2)
+        Current velocities (length per time unit, e.g. m/s).
+    pref_velocities : array-like (n, 2)
+        Preferred velocities (m/s).
+    time_step : float
+        Simulation step (s), > 0; overlapping agents are pushed apart within one step.
+    radius : float or array-like (n,)
+        Agent radii (m), > 0.
+    max_speed : float or array-like (n,)
+        Speed limits (m/s), >= 0.
+    neighbor_dist : float or array-like (n,)
+        Only agents strictly closer than this (m, >= 0) are considered.
+    max_neighbors : int or array-like (n,)
+        At most this many nearest agents are considered (>= 0).
+    time_horizon : float or array-like (n,)
+        Look-ahead against other agents (s), > 0.
+    time_horizon_obst : float or array-like (n,)
+        Look-ahead against obstacles (s), > 0.
+    obstacles : Obstacles, optional
+        Static obstacles; None for none.
+
+    Returns
+    -------
+    ndarray (n, 2) float64
+        The new velocities (m/s).  Always finite; ``|v| <= max_speed`` up to rounding.
+
+    Raises
+    ------
+    orcaform.errors.InputError
+        On a wrong shape, a non-finite state, a non-positive radius, time step or horizon, a
+        negative speed or neighbour distance, or a non-integer or negative ``max_neighbors``.
+
+    Examples
+    --------
+    Two agents walking into each other side-step:
+
+    >>> import numpy as np
+    >>> p = np.array([[-2.0, 0.0], [2.0, 0.0]])
+    >>> pref = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    >>> v = compute_velocities(p, pref, pref, time_step=0.25, radius=0.5, max_speed=1.0,
+    ...                        neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0,
+    ...                        time_horizon_obst=5.0)
+    >>> bool(abs(v[0, 1]) > 0.05 and np.allclose(v[0], -v[1]))
+    True
+    """
+    args = _prepare(
+        positions, velocities, pref_velocities, time_step, radius, max_speed, neighbor_dist,
+        max_neighbors, time_horizon, time_horizon_obst, obstacles,
+    )
+    return _run(args, STAGE_FULL)
+
+
+def _run(args: tuple, stage: int) -> np.ndarray:
+    pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, obstacles = args
+    out = np.empty_like(pos)
+    _orca_driver(
+        pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
+        stage, out,
+    )
+    return out

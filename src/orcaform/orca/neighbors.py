@@ -1,0 +1,359 @@
+"""Agent neighbour search on a uniform grid (numba kernels).
+
+RVO2 finds, for each agent, the ``max_neighbors`` nearest other agents whose squared distance
+is strictly below ``neighbor_dist**2``, sorted nearest first; once the list is full the search
+radius shrinks to the current farthest entry.  We give exactly that set (ties in distance are
+broken by agent id, which makes the answer independent of the search order) with a grid
+instead of a k-d tree:
+
+* The grid is rebuilt on every call: each agent gets integer cell coordinates
+  ``floor((p - lower_left) / cell_size)``; cells are mapped to *buckets* (row-major cell index
+  when the bounding box has few enough cells, otherwise a hash of the cell coordinates) and the
+  agents are counting-sorted by bucket.  The sorted copies of the agent state are what the
+  search and the ORCA kernels read, so that neighbours sit close together in memory.
+* A query visits the rings of cells around the agent's own cell (Chebyshev distance 0, 1, 2,
+  ...), skips every cell whose rectangle is farther than the current search radius, and stops
+  as soon as a whole ring is farther.  The search radius starts at the agent's own
+  ``neighbor_dist`` (heterogeneous values are fine) and shrinks as the list fills.
+* The cell size is chosen from the neighbour distances and the crowd density (see
+  :func:`choose_cell_size`); any positive cell size gives the same neighbours, only the speed
+  changes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..config import KERNEL_FLAGS
+
+__all__ = ["Grid", "build_grid", "choose_cell_size", "query_agent_neighbors"]
+
+# Multiplicative hash constants for cell coordinates (large odd numbers, as in
+# Teschner et al., "Optimized spatial hashing for collision detection").
+_HASH_X = 73856093
+_HASH_Y = 19349663
+# Above this many cells per agent the bounding-box grid is replaced by a hash table.
+_DENSE_CELLS_PER_AGENT = 4
+# Relative slack in the cell-rectangle bounds: a point's cell comes from a rounded division,
+# so it may sit a few ulps outside its nominal rectangle.  Never prune on that margin.
+_SLACK = 1e-6
+
+
+@njit(**KERNEL_FLAGS)
+def _bucket_count(n):
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    return size
+
+
+@njit(**KERNEL_FLAGS)
+def _hash_bucket(cx, cy, mask):
+    return ((cx * _HASH_X) ^ (cy * _HASH_Y)) & mask
+
+
+@njit(**KERNEL_FLAGS)
+def _occupancy(positions, x0, y0, inv_h, counts):
+    """Mean, over agents, of how many agents share its (hashed) cell; ``counts`` is scratch."""
+    n = positions.shape[0]
+    mask = counts.shape[0] - 1
+    counts[:] = 0
+    for i in range(n):
+        cx = np.int64(math.floor((positions[i, 0] - x0) * inv_h))
+        cy = np.int64(math.floor((positions[i, 1] - y0) * inv_h))
+        counts[_hash_bucket(cx, cy, mask)] += 1
+    total = 0.0
+    for b in range(counts.shape[0]):
+        c = counts[b]
+        total += c * c
+    return total / n
+
+
+@njit(**KERNEL_FLAGS)
+def choose_cell_size(positions, neighbor_dist, max_neighbors):
+    """Pick the grid cell size (m) for :func:`build_grid`.
+
+    Starts from the median neighbour distance of the agents that search at all and shrinks it
+    while the crowd is so dense that the ``max_neighbors`` nearest agents lie well inside it
+    (then the search radius shrinks and smaller cells mean fewer candidates to scan).  The cell
+    is kept at least 1/16 of that median so that an agent with few neighbours never walks
+    through very many empty cells, and large enough for the cell coordinates of the bounding
+    box to stay below 2**30.
+
+    Parameters
+    ----------
+    positions : (n, 2) float64
+    neighbor_dist : (n,) float64
+    max_neighbors : (n,) int64
+
+    Returns
+    -------
+    float
+        The cell size, > 0; 0.0 when no agent can have a neighbour (then no grid is needed).
+    """
+    n = positions.shape[0]
+    searching = 0
+    k_sum = 0.0
+    for i in range(n):
+        if max_neighbors[i] > 0 and neighbor_dist[i] > 0.0:
+            searching += 1
+            k_sum += min(max_neighbors[i], n - 1)
+    if searching == 0 or n < 2:
+        return 0.0
+    nd = np.empty(searching)
+    j = 0
+    for i in range(n):
+        if max_neighbors[i] > 0 and neighbor_dist[i] > 0.0:
+            nd[j] = neighbor_dist[i]
+            j += 1
+    h = np.median(nd)
+    k_mean = k_sum / searching
+
+    x0 = positions[0, 0]
+    x1 = x0
+    y0 = positions[0, 1]
+    y1 = y0
+    for i in range(n):
+        x0 = min(x0, positions[i, 0])
+        x1 = max(x1, positions[i, 0])
+        y0 = min(y0, positions[i, 1])
+        y1 = max(y1, positions[i, 1])
+    extent = max(x1 - x0, y1 - y0)
+    min_h = extent / 2.0**30
+    if h > extent and extent > 0.0:
+        # One cell would hold everybody anyway.
+        h = extent
+    floor_h = max(h / 16.0, min_h)
+    if not math.isfinite(h) or h <= 0.0:
+        h = 1.0
+        floor_h = min_h
+
+    counts = np.empty(_bucket_count(n), dtype=np.int64)
+    for _ in range(4):
+        if h <= floor_h:
+            break
+        q = _occupancy(positions, x0, y0, 1.0 / h, counts)
+        # About pi*q agents lie within distance h of an agent in a 2-D crowd.
+        expected = math.pi * q
+        if expected <= 2.0 * k_mean + 2.0:
+            break
+        factor = max(math.sqrt((k_mean + 1.0) / expected), 0.25)
+        h = max(h * factor, floor_h)
+    return max(h, min_h) if h > 0.0 else 1.0
+
+
+class Grid:
+    """Documentation of the grid tuple returned by :func:`build_grid` (not instantiated).
+
+    ``(order, sx, sy, scx, scy, bucket_start, params, iparams)`` where ``order[s]`` is the agent
+    id stored at sorted slot ``s``; ``sx, sy`` the sorted positions; ``scx, scy`` their integer
+    cell coordinates; ``bucket_start`` (B+1,) the start of each bucket in sorted order;
+    ``params = (x0, y0, h)`` the lower-left corner and the cell size; ``iparams =
+    (nx, ny, hashed)`` the number of cells along x and y and 1 when buckets are hashed.
+    """
+
+
+@njit(**KERNEL_FLAGS)
+def build_grid(positions, h):
+    """Counting-sort the agents into grid buckets.
+
+    Parameters
+    ----------
+    positions : (n, 2) float64
+        Agent positions (m), finite.
+    h : float
+        Cell size (m), > 0.
+
+    Returns
+    -------
+    tuple
+        See :class:`Grid`.
+    """
+    n = positions.shape[0]
+    x0 = positions[0, 0]
+    x1 = x0
+    y0 = positions[0, 1]
+    y1 = y0
+    for i in range(n):
+        x0 = min(x0, positions[i, 0])
+        x1 = max(x1, positions[i, 0])
+        y0 = min(y0, positions[i, 1])
+        y1 = max(y1, positions[i, 1])
+    inv_h = 1.0 / h
+    nx = np.int64(math.floor((x1 - x0) * inv_h)) + 1
+    ny = np.int64(math.floor((y1 - y0) * inv_h)) + 1
+
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        cx[i] = np.int64(math.floor((positions[i, 0] - x0) * inv_h))
+        cy[i] = np.int64(math.floor((positions[i, 1] - y0) * inv_h))
+
+    hashed = nx * ny > _DENSE_CELLS_PER_AGENT * n + 64 or nx > 2**31 or ny > 2**31
+    if hashed:
+        n_buckets = _bucket_count(n)
+        mask = n_buckets - 1
+    else:
+        n_buckets = nx * ny
+        mask = 0
+    bucket = np.empty(n, dtype=np.int64)
+    bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
+    for i in range(n):
+        if hashed:
+            b = _hash_bucket(cx[i], cy[i], mask)
+        else:
+            b = cy[i] * nx + cx[i]
+        bucket[i] = b
+        bucket_start[b + 1] += 1
+    for b in range(n_buckets):
+        bucket_start[b + 1] += bucket_start[b]
+
+    fill = bucket_start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        b = bucket[i]
+        order[fill[b]] = i
+        fill[b] += 1
+
+    sx = np.empty(n)
+    sy = np.empty(n)
+    scx = np.empty(n, dtype=np.int64)
+    scy = np.empty(n, dtype=np.int64)
+    for s in range(n):
+        i = order[s]
+        sx[s] = positions[i, 0]
+        sy[s] = positions[i, 1]
+        scx[s] = cx[i]
+        scy[s] = cy[i]
+    params = np.array([x0, y0, h])
+    iparams = np.array([nx, ny, 1 if hashed else 0], dtype=np.int64)
+    return order, sx, sy, scx, scy, bucket_start, params, iparams
+
+
+@njit(**KERNEL_FLAGS)
+def _scan_cell(
+    s, qx, qy, cx, cy, range_sq, max_nbrs, count, order, sx, sy, scx, scy, bucket_start,
+    nx, hashed, mask, nbr_slot, nbr_dsq,
+):
+    """Insert the agents of cell (cx, cy) into the sorted neighbour list; return the count."""
+    if hashed:
+        b = _hash_bucket(cx, cy, mask)
+    else:
+        b = cy * nx + cx
+    for t in range(bucket_start[b], bucket_start[b + 1]):
+        if t == s:
+            continue
+        if hashed and (scx[t] != cx or scy[t] != cy):
+            continue
+        dx = qx - sx[t]
+        dy = qy - sy[t]
+        d = dx * dx + dy * dy
+        tid = order[t]
+        if count < max_nbrs:
+            if not d < range_sq:
+                continue
+            pos = count
+            count += 1
+        else:
+            last_d = nbr_dsq[max_nbrs - 1]
+            if not (d < last_d or (d == last_d and tid < order[nbr_slot[max_nbrs - 1]])):
+                continue
+            pos = max_nbrs - 1
+        # Insertion sort by (squared distance, agent id).
+        while pos > 0:
+            pd = nbr_dsq[pos - 1]
+            if d < pd or (d == pd and tid < order[nbr_slot[pos - 1]]):
+                nbr_dsq[pos] = pd
+                nbr_slot[pos] = nbr_slot[pos - 1]
+                pos -= 1
+            else:
+                break
+        nbr_dsq[pos] = d
+        nbr_slot[pos] = t
+    return count
+
+
+@njit(**KERNEL_FLAGS)
+def query_agent_neighbors(
+    s, range_sq, max_nbrs, order, sx, sy, scx, scy, bucket_start, params, iparams,
+    nbr_slot, nbr_dsq,
+):
+    """Find the neighbours of the agent in sorted slot ``s``.
+
+    Parameters
+    ----------
+    s : int
+        Sorted slot of the querying agent (its id is ``order[s]``).
+    range_sq : float
+        ``neighbor_dist**2`` of the querying agent (m^2); only squared distances strictly
+        below it count.
+    max_nbrs : int
+        At most this many neighbours (``max_neighbors``).
+    order, sx, sy, scx, scy, bucket_start, params, iparams
+        The grid from :func:`build_grid`.
+    nbr_slot : (>= max_nbrs,) int64
+        Output: sorted slots of the neighbours, nearest first (ties by agent id).
+    nbr_dsq : (>= max_nbrs,) float64
+        Output: their squared distances (m^2).
+
+    Returns
+    -------
+    int
+        The number of neighbours found.
+    """
+    if max_nbrs <= 0 or not range_sq > 0.0:
+        return 0
+    x0 = params[0]
+    y0 = params[1]
+    h = params[2]
+    nx = iparams[0]
+    ny = iparams[1]
+    hashed = iparams[2] != 0
+    mask = _bucket_count(sx.shape[0]) - 1 if hashed else 0
+    slack = _SLACK * h
+
+    qx = sx[s]
+    qy = sy[s]
+    cx = scx[s]
+    cy = scy[s]
+    # Distance from the agent to the border of its own cell: ring r >= 1 is at least
+    # (r - 1) * h + edge away.
+    fx = qx - (x0 + cx * h)
+    fy = qy - (y0 + cy * h)
+    edge = min(min(fx, h - fx), min(fy, h - fy))
+    max_ring = max(max(cx, nx - 1 - cx), max(cy, ny - 1 - cy))
+
+    count = _scan_cell(
+        s, qx, qy, cx, cy, range_sq, max_nbrs, 0, order, sx, sy, scx, scy, bucket_start,
+        nx, hashed, mask, nbr_slot, nbr_dsq,
+    )
+    for r in range(1, max_ring + 1):
+        cur_sq = nbr_dsq[max_nbrs - 1] if count == max_nbrs else range_sq
+        bound = (r - 1) * h + edge - slack
+        if bound > 0.0 and bound * bound > cur_sq:
+            break
+        for ddy in range(-r, r + 1):
+            gy = cy + ddy
+            if gy < 0 or gy >= ny:
+                continue
+            # Vertical gap between the agent and this row of cells.
+            lo_y = y0 + gy * h
+            gap_y = max(max(lo_y - qy, qy - (lo_y + h)) - slack, 0.0)
+            step = 1 if (ddy == -r or ddy == r) else 2 * r
+            for ddx in range(-r, r + 1, step):
+                gx = cx + ddx
+                if gx < 0 or gx >= nx:
+                    continue
+                lo_x = x0 + gx * h
+                gap_x = max(max(lo_x - qx, qx - (lo_x + h)) - slack, 0.0)
+                cur_sq = nbr_dsq[max_nbrs - 1] if count == max_nbrs else range_sq
+                if gap_x * gap_x + gap_y * gap_y > cur_sq:
+                    continue
+                count = _scan_cell(
+                    s, qx, qy, gx, gy, range_sq, max_nbrs, count, order, sx, sy, scx, scy,
+                    bucket_start, nx, hashed, mask, nbr_slot, nbr_dsq,
+                )
+    return count
