@@ -813,11 +813,12 @@ def plan_sweep(spec: SweepSpec, *, limit: int | None = None) -> list[RunCase]:
 def flatten_metrics(metrics: Mapping[str, Any], *, max_list: int = 32) -> dict[str, Any]:
     """Flatten nested metrics to dotted scalar columns.
 
-    Dicts nest with ``.``; lists of at most ``max_list`` items become ``key.0``, ``key.1``,
-    ...; longer lists are stored as a JSON string; numpy scalars become Python scalars.
+    Dicts nest with ``.``; a list of at most ``max_list`` scalars becomes ``key.0``, ``key.1``,
+    ...; any other list (longer, or holding dicts or lists) is stored as one JSON string; an
+    empty list or dict is ``None``; numpy scalars become Python scalars.
 
-    >>> flatten_metrics({"a": {"b": 1, "c": [2.0, None]}, "d": "x"})
-    {'a.b': 1, 'a.c.0': 2.0, 'a.c.1': None, 'd': 'x'}
+    >>> flatten_metrics({"a": {"b": 1, "c": [2.0, None]}, "d": [{"e": 1}], "f": []})
+    {'a.b': 1, 'a.c.0': 2.0, 'a.c.1': None, 'd': '[{"e": 1}]', 'f': None}
     """
     out: dict[str, Any] = {}
 
@@ -832,13 +833,16 @@ def flatten_metrics(metrics: Mapping[str, Any], *, max_list: int = 32) -> dict[s
             for k, v in value.items():
                 walk(f"{prefix}.{k}" if prefix else str(k), v)
         elif isinstance(value, list | tuple):
-            if len(value) > max_list:
-                out[prefix] = json.dumps(_jsonable(list(value)))
-            elif not value:
+            items = [v.item() if isinstance(v, np.generic) else v for v in value]
+            if not items:
                 out[prefix] = None
+            elif len(items) <= max_list and not any(
+                isinstance(v, Mapping | list | tuple | np.ndarray) for v in items
+            ):
+                for i, v in enumerate(items):
+                    out[f"{prefix}.{i}"] = v
             else:
-                for i, v in enumerate(value):
-                    walk(f"{prefix}.{i}", v)
+                out[prefix] = json.dumps(_jsonable(items), allow_nan=True)
         else:
             out[prefix] = value
 
@@ -870,7 +874,9 @@ def execute_case(case: RunCase, runner: Runner) -> dict[str, Any]:
     row: dict[str, Any] = {**case.params, "seed": case.seed}
     for k, v in metrics.items():
         if k in row or k in _TAIL_COLUMNS:
-            k = f"metric.{k}"
+            if row.get(k) == v:
+                continue  # e.g. the scenario's seed, which is the run seed
+            k = f"metric.{k}"  # e.g. the simulation's own wall time
         row[k] = v
     row.update(wall_time=wall, error=error, grid_index=case.grid_index, run_id=case.run_id)
     return row

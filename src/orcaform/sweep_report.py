@@ -2,8 +2,9 @@
 
 The summary has one row per grid point: the number of runs and failed runs, the collision
 rate (runs with at least one overlapping pair-step), the deadlock rate, the fraction of runs
-that settled and the 10/50/90 % quantiles of the settle time, the smallest and the median
-minimum clearance, and the mean wall time.  A metric the runs do not report is left out.
+that settled and the 10/50/90 % quantiles of the settle time (after the start), the settled
+fraction and median settle time after each formation change (``phaseK_...``), the smallest and
+the median minimum clearance, and the mean wall time.  A metric the runs do not report is left out.
 """
 
 from __future__ import annotations
@@ -47,6 +48,12 @@ def metric_columns(table: pd.DataFrame) -> dict[str, str]:
     return found
 
 
+def _later_phase_columns(table: pd.DataFrame) -> list[str]:
+    """``settle_times.1``, ``settle_times.2``, ...: settle times after each formation change."""
+    cols = [c for c in table.columns if c.startswith("settle_times.")]
+    return [c for c in cols if c.rsplit(".", 1)[1].isdigit() and c.rsplit(".", 1)[1] != "0"]
+
+
 def _as_float(series: pd.Series) -> np.ndarray:
     import pandas as pd
 
@@ -80,6 +87,12 @@ def _group_stats(group: pd.DataFrame, cols: dict[str, str]) -> dict[str, Any]:
         for q in QUANTILES:
             name = f"settle_time_q{round(q * 100):02d}"
             stats[name] = float(np.quantile(finite, q)) if len(finite) else math.nan
+    for col in _later_phase_columns(group):
+        k = col.rsplit(".", 1)[1]
+        s = _as_float(good[col])
+        finite = s[np.isfinite(s)]
+        stats[f"phase{k}_settled_rate"] = float(len(finite) / len(s)) if len(s) else math.nan
+        stats[f"phase{k}_settle_time_q50"] = float(np.median(finite)) if len(finite) else math.nan
     if "min_clearance" in cols:
         m = _as_float(good[cols["min_clearance"]])
         m = m[np.isfinite(m)]
