@@ -1,0 +1,322 @@
+"""Figures and animations of a run (matplotlib, no pyplot state).
+
+* :func:`plot_trajectories`: the paper's Fig. 3/4 -- every agent's path with start (circle) and
+  end (square) markers, the leader's path (dashed), snapshots of the formation (agents joined
+  along the communication graph) and obstacles;
+* :func:`plot_errors`: the paper's Fig. 5 -- X and Y formation tracking error of each agent
+  over time, formation changes marked, plus the minimum pairwise clearance;
+* :func:`animate`: an animated GIF (or MP4 when ffmpeg is available) with agent discs drawn to
+  scale.
+
+Every function returns a :class:`matplotlib.figure.Figure` (or the written path) and never
+touches global pyplot state, so it works the same in scripts, tests and notebooks.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
+
+from .errors import InputError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .simulation import SimulationResult
+
+__all__ = ["animate", "plot_errors", "plot_trajectories", "snapshot_rows"]
+
+_MANY = 12  # above this many agents: thin paths, no legend entries per agent
+
+
+def _colors(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10"] if n <= 10 else colormaps["turbo"]
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _new_figure(figsize: tuple[float, float]) -> Figure:
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _draw_obstacles(ax: Any, result: SimulationResult) -> None:
+    for k, verts in enumerate(result.scenario.obstacles):
+        v = np.asarray(verts)
+        if v.shape[0] == 2:
+            ax.plot(v[:, 0], v[:, 1], color="0.3", lw=3, label="obstacle" if k == 0 else None)
+        else:
+            ax.add_patch(
+                Polygon(v, closed=True, fc="0.75", ec="0.3", lw=1,
+                        label="obstacle" if k == 0 else None)
+            )  # fmt: skip
+
+
+def snapshot_rows(result: SimulationResult, count: int | None = None) -> list[int]:
+    """Row indices at which :func:`plot_trajectories` draws the formation.
+
+    With ``count=None`` the telling moments: the start, the end, the last row before each
+    formation change, and in each phase the row where two agents come closest when that is
+    clearly closer than at the phase's end (the crowded moment of a crossing).  With an integer, ``count`` evenly spaced rows instead.
+    """
+    T = result.time.size
+    if count is not None:
+        return sorted(set(np.linspace(0, T - 1, count).round().astype(int).tolist()))
+    from .metrics import pair_clearance
+
+    bounds = [0]
+    for tc in result.change_times:
+        bounds.append(int(np.searchsorted(result.time, tc - 1e-9 * result.dt)))
+    bounds.append(T)
+    rows = {0, T - 1}
+    rows.update(max(b - 1, 0) for b in bounds[1:-1])
+    if result.n_agents >= 2:
+        mins, _, _ = pair_clearance(result.positions, result.radius)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            # only a real close approach (clearly closer than where the phase ends up)
+            if b > a and mins[a:b].min() < 0.9 * mins[b - 1]:
+                rows.add(a + int(np.argmin(mins[a:b])))
+    return sorted(rows)
+
+
+def _ring_order(p: np.ndarray) -> np.ndarray:
+    """Indices that walk the points around their centroid (a simple polygon outline)."""
+    c = p.mean(axis=0)
+    return np.argsort(np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0]))
+
+
+def plot_trajectories(
+    result: SimulationResult,
+    *,
+    snapshots: int | None = None,
+    title: str | None = None,
+    figsize: tuple[float, float] = (9.0, 6.0),
+) -> Figure:
+    """Paths of all agents and the leader (the paper's Fig. 3/4).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    snapshots : int, optional
+        Formation snapshots (formation scenarios): ``None`` draws the start, the end, the last
+        row before each change and each phase's closest approach (see :func:`snapshot_rows`);
+        an integer draws that many evenly spaced ones; 0 none.
+    title : str, optional
+        Defaults to the scenario name and whether collision avoidance was on.
+    figsize : (float, float)
+        Inches.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = _new_figure(figsize)
+    ax = fig.add_subplot()
+    pos = result.positions
+    n = result.n_agents
+    colors = _colors(n)
+    many = n > _MANY
+    _draw_obstacles(ax, result)
+
+    sc = result.scenario
+    if sc.is_formation:
+        rows = [] if snapshots == 0 else snapshot_rows(result, snapshots)
+        for j, r in enumerate(rows):
+            p = pos[r]
+            ring = p[_ring_order(p)] if n >= 3 else p
+            ax.add_patch(
+                Polygon(ring, closed=n >= 3, fc="0.6", ec="0.45", alpha=0.18, lw=0.8, ls="--",
+                        zorder=1, label="formation snapshots" if j == 0 else None)
+            )  # fmt: skip
+            ax.scatter(p[:, 0], p[:, 1], s=16, c=colors, zorder=3, edgecolors="none")
+            ax.annotate(f"t = {result.time[r]:g} s", xy=(p[:, 0].mean(), p[:, 1].min()),
+                        xytext=(0, -11), textcoords="offset points", ha="center", fontsize=7,
+                        color="0.3")  # fmt: skip
+        lp = result.leader_position
+        ax.plot(lp[:, 0], lp[:, 1], "k--", lw=1.2, label="leader 0", zorder=2)
+        ax.plot(*lp[0], "ko", ms=5, mfc="white", zorder=4)
+        ax.plot(*lp[-1], "ks", ms=5, zorder=4)
+
+    lw = 0.6 if many else 1.6
+    for i in range(n):
+        label = None if many else f"agent {i + 1}"
+        ax.plot(pos[:, i, 0], pos[:, i, 1], color=colors[i], lw=lw, label=label, zorder=2,
+                alpha=0.8 if many else 1.0)  # fmt: skip
+    ms = 3 if many else 7
+    ax.scatter(pos[0, :, 0], pos[0, :, 1], s=ms**2, facecolors="white", edgecolors=colors,
+               zorder=4, label="start")  # fmt: skip
+    ax.scatter(pos[-1, :, 0], pos[-1, :, 1], s=ms**2, marker="s", c=colors, zorder=4,
+               label="end")  # fmt: skip
+    if not sc.is_formation and sc.agents.goals is not None and many:
+        g = sc.agents.goals
+        ax.scatter(g[:, 0], g[:, 1], s=6, marker="x", c="0.4", zorder=3, label="goal")
+
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.grid(True, lw=0.4, alpha=0.6)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
+    ax.set_title(title or f"{sc.name}: trajectories ({ca})")
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    return fig
+
+
+def plot_errors(
+    result: SimulationResult,
+    *,
+    title: str | None = None,
+    figsize: tuple[float, float] = (9.0, 7.0),
+) -> Figure:
+    """Formation tracking error on X and Y of every agent over time (the paper's Fig. 5).
+
+    A third panel shows the minimum pairwise clearance (distance minus the sum of radii); it
+    must stay at or above zero.  Formation changes are marked by vertical dashed lines.  In
+    goal scenarios the error is ``position - goal``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from .metrics import pair_clearance
+
+    fig = _new_figure(figsize)
+    axes = fig.subplots(3, 1, sharex=True, height_ratios=[3, 3, 2])
+    err = result.formation_error
+    t = result.time
+    n = result.n_agents
+    colors = _colors(n)
+    many = n > _MANY
+    styles = ["-", "--", ":", "-."]  # agents with equal errors stay distinguishable
+    for k, (ax, comp) in enumerate(zip(axes[:2], "XY")):
+        for i in range(n):
+            ax.plot(t, err[:, i, k], color=colors[i], lw=0.6 if many else 1.4,
+                    ls="-" if many else styles[i % 4],
+                    label=None if many else f"agent {i + 1}")  # fmt: skip
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_ylabel(f"e_{comp.lower()} (m)")
+        ax.set_title(f"{comp}-axis position tracking error", fontsize=10, loc="left")
+    if n >= 2:
+        mins, _, _ = pair_clearance(result.positions, result.radius)
+        axes[2].plot(t, mins, color="tab:red", lw=1.0, label="min pairwise clearance")
+        axes[2].axhline(0.0, color="k", lw=0.8, ls="-")
+        axes[2].set_yscale("symlog", linthresh=0.1)
+    axes[2].set_ylabel("clearance (m)")
+    axes[2].set_xlabel("time (s)")
+    axes[2].set_title("distance minus sum of radii (< 0 = overlap)", fontsize=10, loc="left")
+    for ax in axes:
+        for j, tc in enumerate(result.change_times):
+            ax.axvline(tc, color="0.3", ls="--", lw=1.0,
+                       label="formation change" if j == 0 and ax is axes[0] else None)  # fmt: skip
+        ax.grid(True, lw=0.4, alpha=0.6)
+    axes[0].legend(loc="upper right", fontsize=8, ncols=2 if n <= 6 else 1)
+    if n >= 2:
+        axes[2].legend(loc="upper right", fontsize=8)
+    ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
+    kind = "formation error" if result.scenario.is_formation else "distance to goal"
+    fig.suptitle(title or f"{result.scenario.name}: {kind} ({ca})")
+    return fig
+
+
+def animate(
+    result: SimulationResult,
+    path: str | os.PathLike[str],
+    *,
+    fps: int = 20,
+    max_frames: int = 200,
+    dpi: int = 80,
+    trail: int = 40,
+) -> Path:
+    """Write an animation of the run with agent discs drawn to scale.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    path : path-like
+        ``.gif`` (Pillow, always available) or ``.mp4`` (needs ffmpeg).  Written atomically.
+    fps : int
+        Frames per second.
+    max_frames : int
+        At most this many frames, evenly spaced over the recorded rows (first and last kept).
+    dpi : int
+        Resolution.
+    trail : int
+        Length of the fading path behind each agent, in frames.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+
+    dest = Path(path)
+    suffix = dest.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise InputError(f"path = {str(path)!r}: expected a .gif or .mp4 file name")
+    if suffix == ".mp4" and not FFMpegWriter.isAvailable():
+        raise InputError(f"path = {str(path)!r}: MP4 needs ffmpeg, which is not installed; "
+                         "use a .gif name")  # fmt: skip
+
+    pos = result.positions
+    T, n = pos.shape[:2]
+    frames = np.unique(np.linspace(0, T - 1, min(max_frames, T)).round().astype(int))
+    colors = _colors(n)
+    fig = _new_figure((6.4, 6.0))
+    ax = fig.add_subplot()
+    _draw_obstacles(ax, result)
+    lp = result.leader_position
+    pts = pos.reshape(-1, 2)
+    if result.scenario.is_formation:
+        pts = np.concatenate([pts, lp])
+    r_max = float(result.radius.max())
+    lo = pts.min(axis=0) - 2 * r_max - 1.0
+    hi = pts.max(axis=0) + 2 * r_max + 1.0
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    discs = [Circle(pos[0, i], result.radius[i], fc=colors[i], ec="k", lw=0.4, zorder=3)
+             for i in range(n)]  # fmt: skip
+    for d in discs:
+        ax.add_patch(d)
+    trails = [ax.plot([], [], color=colors[i], lw=0.8, alpha=0.6)[0] for i in range(n)]
+    leader = ax.plot([], [], "k+", ms=10, mew=1.5, zorder=4)[0]
+    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9)
+    ax.set_title(f"{result.scenario.name}")
+    step_rows = max(1, int(round((T - 1) / max(len(frames) - 1, 1))))
+
+    def update(f: int) -> list[Any]:
+        r = frames[f]
+        r0 = max(0, r - trail * step_rows)
+        for i in range(n):
+            discs[i].center = (pos[r, i, 0], pos[r, i, 1])
+            trails[i].set_data(pos[r0 : r + 1, i, 0], pos[r0 : r + 1, i, 1])
+        if result.scenario.is_formation:
+            leader.set_data([lp[r, 0]], [lp[r, 1]])
+        label.set_text(f"t = {result.time[r]:.2f} s")
+        return [*discs, *trails, leader, label]
+
+    anim = FuncAnimation(fig, update, frames=len(frames), blit=False)
+    writer = PillowWriter(fps=fps) if suffix == ".gif" else FFMpegWriter(fps=fps)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=suffix, dir=dest.parent)
+    os.close(fd)
+    try:
+        anim.save(tmp, writer=writer, dpi=dpi)
+        os.replace(tmp, dest)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return dest
