@@ -1,0 +1,248 @@
+"""Property tests of the ORCA engine: against tests/naive.py, and invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from naive import (
+    naive_compute_velocities,
+    naive_lp2,
+    naive_neighbors,
+    naive_orca_lines,
+    violated_by,
+)
+from orcaform.orca import Obstacles, compute_velocities
+from orcaform.orca.neighbors import build_grid, choose_cell_size, query_agent_neighbors
+
+POLYGON_SETS = {
+    "none": [],
+    "square": [[(-2.0, -2.0), (2.0, -2.0), (2.0, 2.0), (-2.0, 2.0)]],
+    # A non-convex U, a segment, and a clockwise room around everything.
+    "mixed": [
+        [(4.0, -6.0), (9.0, -6.0), (9.0, -1.0), (8.0, -1.0), (8.0, -5.0), (5.0, -5.0),
+         (5.0, -1.0), (4.0, -1.0)],
+        [(-6.0, 3.0), (-3.0, 6.0)],
+        [(-15.0, -15.0), (-15.0, 15.0), (15.0, 15.0), (15.0, -15.0)],
+    ],
+}
+
+
+def _scene(seed: int, n: int, kind: str, hetero: bool):
+    """A random crowd; ``kind`` picks the layout, ``hetero`` per-agent parameters."""
+    rng = np.random.default_rng(seed)
+    if kind == "spread":
+        pos = rng.uniform(-12.0, 12.0, (n, 2))
+    elif kind == "dense":
+        # Overlapping agents: spacing below the diameter.
+        pos = rng.uniform(-2.0, 2.0, (n, 2))
+    elif kind == "coincident":
+        pos = np.repeat(rng.uniform(-5.0, 5.0, (max(n // 3, 1), 2)), 3, axis=0)[:n]
+        pos = np.vstack([pos, rng.uniform(-5.0, 5.0, (n - len(pos), 2))])
+    else:  # lattice: many exactly equal distances
+        side = int(np.ceil(np.sqrt(n)))
+        g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+        pos = g * 1.5 - 5.0
+    vel = rng.normal(0.0, 0.8, (n, 2))
+    pref = rng.normal(0.0, 1.0, (n, 2))
+    if kind == "coincident":
+        vel[: n // 2] = 0.0
+        pref[::2] = 0.0
+    if hetero:
+        params = {
+            "radius": rng.uniform(0.2, 0.8, n),
+            "max_speed": rng.uniform(0.0, 2.0, n),
+            "neighbor_dist": rng.uniform(0.0, 10.0, n),
+            "max_neighbors": rng.integers(0, 12, n),
+            "time_horizon": rng.uniform(0.5, 8.0, n),
+            "time_horizon_obst": rng.uniform(0.5, 8.0, n),
+        }
+    else:
+        params = {
+            "radius": np.full(n, 0.5),
+            "max_speed": np.full(n, 1.5),
+            "neighbor_dist": np.full(n, 6.0),
+            "max_neighbors": np.full(n, 8),
+            "time_horizon": np.full(n, 3.0),
+            "time_horizon_obst": np.full(n, 2.0),
+        }
+    return pos, vel, pref, params
+
+
+scenes = st.tuples(
+    st.integers(0, 2**31),
+    st.integers(1, 40),
+    st.sampled_from(["spread", "dense", "coincident", "lattice"]),
+    st.booleans(),
+    st.sampled_from(sorted(POLYGON_SETS)),
+)
+
+
+@settings(max_examples=60)
+@given(scenes)
+def test_matches_naive(scene):
+    seed, n, kind, hetero, poly_key = scene
+    pos, vel, pref, params = _scene(seed, n, kind, hetero)
+    obstacles = Obstacles(POLYGON_SETS[poly_key]) if POLYGON_SETS[poly_key] else None
+    got = compute_velocities(pos, vel, pref, time_step=0.25, obstacles=obstacles, **params)
+    want = np.array(naive_compute_velocities(pos, vel, pref, time_step=0.25,
+                                             obstacles=obstacles, **params))
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+
+
+@settings(max_examples=40)
+@given(scenes)
+def test_feasible_result_satisfies_every_half_plane(scene):
+    seed, n, kind, hetero, poly_key = scene
+    pos, vel, pref, params = _scene(seed, n, kind, hetero)
+    obstacles = Obstacles(POLYGON_SETS[poly_key]) if POLYGON_SETS[poly_key] else None
+    got = compute_velocities(pos, vel, pref, time_step=0.25, obstacles=obstacles, **params)
+    speed = np.hypot(got[:, 0], got[:, 1])
+    assert np.all(speed <= params["max_speed"] * (1.0 + 1e-12) + 1e-12)
+    for i in range(n):
+        lines, _ = naive_orca_lines(i, pos, vel, params["radius"], params["max_speed"],
+                                    params["neighbor_dist"], params["max_neighbors"],
+                                    params["time_horizon"], params["time_horizon_obst"], 0.25,
+                                    obstacles)
+        fail, _ = naive_lp2(lines, params["max_speed"][i], tuple(pref[i]), False)
+        if fail == len(lines):
+            v = tuple(got[i])
+            worst = max((violated_by(line, v) for line in lines), default=0.0)
+            assert worst <= 1e-9, (i, worst)
+
+
+@settings(max_examples=30)
+@given(scenes, st.integers(0, 2**31))
+def test_permuting_agents_permutes_the_result(scene, perm_seed):
+    seed, n, kind, hetero, poly_key = scene
+    if kind in ("lattice", "coincident"):
+        kind = "spread"  # exact distance ties are broken by id, which a permutation changes
+    pos, vel, pref, params = _scene(seed, n, kind, hetero)
+    obstacles = Obstacles(POLYGON_SETS[poly_key]) if POLYGON_SETS[poly_key] else None
+    perm = np.random.default_rng(perm_seed).permutation(n)
+    base = compute_velocities(pos, vel, pref, time_step=0.25, obstacles=obstacles, **params)
+    shuffled = compute_velocities(pos[perm], vel[perm], pref[perm], time_step=0.25,
+                                  obstacles=obstacles,
+                                  **{k: v[perm] for k, v in params.items()})
+    np.testing.assert_allclose(shuffled, base[perm], rtol=0.0, atol=1e-12)
+
+
+def test_coincident_agents_and_zero_preferences_are_finite():
+    # Everybody on one point, at rest, with zero preferred velocity: every pair overlaps
+    # with w = 0 (no direction).  RVO2 ignores those NaN lines; we must give finite zeros.
+    n = 50
+    pos = np.zeros((n, 2))
+    zero = np.zeros((n, 2))
+    kw = dict(time_step=0.1, radius=0.5, max_speed=1.0, neighbor_dist=5.0, max_neighbors=10,
+              time_horizon=2.0, time_horizon_obst=2.0)
+    out = compute_velocities(pos, zero, zero, **kw)
+    assert np.array_equal(out, zero)
+    # Coincident but moving differently: a defined, finite, separating answer.
+    vel = np.zeros((n, 2))
+    vel[::2, 0] = 0.5
+    pref = np.random.default_rng(1).normal(size=(n, 2))
+    out = compute_velocities(pos, vel, pref, **kw)
+    assert np.all(np.isfinite(out))
+    want = np.array(naive_compute_velocities(
+        pos, vel, pref, time_step=0.1, radius=[0.5] * n, max_speed=[1.0] * n,
+        neighbor_dist=[5.0] * n, max_neighbors=[10] * n, time_horizon=[2.0] * n,
+        time_horizon_obst=[2.0] * n))
+    np.testing.assert_allclose(out, want, rtol=0.0, atol=1e-9)
+
+
+def test_single_agent_and_no_neighbours_returns_clipped_preference():
+    pref = np.array([[3.0, 4.0]])
+    out = compute_velocities(np.zeros((1, 2)), np.zeros((1, 2)), pref, time_step=0.25,
+                             radius=0.5, max_speed=2.0, neighbor_dist=10.0, max_neighbors=10,
+                             time_horizon=5.0, time_horizon_obst=5.0)
+    np.testing.assert_allclose(out, [[1.2, 1.6]], rtol=0, atol=1e-15)
+    empty = compute_velocities(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
+                               time_step=0.25, radius=0.5, max_speed=2.0, neighbor_dist=10.0,
+                               max_neighbors=10, time_horizon=5.0, time_horizon_obst=5.0)
+    assert empty.shape == (0, 2)
+
+
+def test_head_on_pair_is_symmetric_and_avoids():
+    p = np.array([[-2.0, 0.0], [2.0, 0.0]])
+    pref = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    out = compute_velocities(p, pref, pref, time_step=0.25, radius=0.5, max_speed=1.0,
+                             neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0,
+                             time_horizon_obst=5.0)
+    np.testing.assert_allclose(out[0], -out[1], atol=1e-15)
+    # Relative velocity leaves the collision cone: |y| component grew.
+    assert abs(out[0, 1]) > 0.05
+
+
+# ------------------------------------------------------------------ neighbour search alone
+def _all_neighbors(pos, nd, kmax, h):
+    grid = build_grid(pos, h)
+    order = grid[0]
+    slot_of = np.empty(len(pos), dtype=np.int64)
+    slot_of[order] = np.arange(len(pos))
+    k_buf = max(int(kmax.max(initial=0)), 1)
+    result = []
+    for i in range(len(pos)):
+        slots = np.empty(k_buf, dtype=np.int64)
+        dsq = np.empty(k_buf)
+        c = query_agent_neighbors(slot_of[i], nd[i] * nd[i], int(min(kmax[i], len(pos) - 1)),
+                                  *grid, slots, dsq)
+        assert np.all(np.diff(dsq[:c]) >= 0.0)
+        result.append([int(order[s]) for s in slots[:c]])
+    return result
+
+
+@settings(max_examples=40)
+@given(st.integers(0, 2**31), st.integers(2, 120),
+       st.sampled_from(["uniform", "clusters", "line", "lattice"]),
+       st.sampled_from([0.05, 0.3, 1.0, 4.0, 50.0, "auto"]))
+def test_grid_neighbors_match_brute_force(seed, n, layout, h):
+    rng = np.random.default_rng(seed)
+    if layout == "uniform":
+        pos = rng.uniform(-10.0, 10.0, (n, 2))
+    elif layout == "clusters":
+        # Far-apart clusters: the bounding-box grid is too big, buckets are hashed.
+        centres = rng.uniform(-1e4, 1e4, (3, 2))
+        pos = centres[rng.integers(0, 3, n)] + rng.normal(0.0, 1.0, (n, 2))
+    elif layout == "line":
+        pos = np.column_stack([np.linspace(-50.0, 50.0, n), np.zeros(n)])
+    else:
+        side = int(np.ceil(np.sqrt(n)))
+        pos = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+        pos = pos.astype(np.float64)
+    nd = rng.uniform(0.0, 8.0, n)
+    kmax = rng.integers(0, 15, n)
+    if h == "auto":
+        h = choose_cell_size(pos, nd, kmax)
+        assert h > 0.0
+    got = _all_neighbors(pos, nd, kmax, float(h))
+    for i in range(n):
+        assert got[i] == naive_neighbors(pos, i, nd[i], kmax[i]), i
+
+
+def test_choose_cell_size_shrinks_in_dense_crowds():
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0.0, 100.0, (20000, 2))  # about 2 agents per unit area
+    h = choose_cell_size(pos, np.full(20000, 15.0), np.full(20000, 10, dtype=np.int64))
+    assert 0.9 < h < 8.0
+    sparse = rng.uniform(0.0, 1e4, (200, 2))
+    assert choose_cell_size(sparse, np.full(200, 15.0), np.full(200, 10, dtype=np.int64)) == 15.0
+    assert choose_cell_size(pos, np.zeros(20000), np.full(20000, 10, dtype=np.int64)) == 0.0
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_thread_count_does_not_change_the_answer(n_threads):
+    import numba
+
+    pos, vel, pref, params = _scene(7, 3000, "dense", True)
+    pos *= 15.0
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
+        a = compute_velocities(pos, vel, pref, time_step=0.25, **params)
+    finally:
+        numba.set_num_threads(before)
+    b = compute_velocities(pos, vel, pref, time_step=0.25, **params)
+    assert np.array_equal(a, b)
