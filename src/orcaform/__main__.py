@@ -1,0 +1,7 @@
+"""``python -m orcaform``: the same as the ``orcaform`` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
