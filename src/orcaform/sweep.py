@@ -616,10 +616,9 @@ def parse_sweep(
 
     # one owner per scenario key
     owners: dict[str, str] = {}
-    claims = [("grid", k) for k in grid] + [("random", k) for k in random]
+    claims = [("initial", _POSITIONS_KEY)] if positions is not None else []
+    claims += [("grid", k) for k in grid] + [("random", k) for k in random]
     claims += [("fixed", k) for k in fixed]
-    if positions is not None:
-        claims.append(("initial", _POSITIONS_KEY))
     for section, key in claims:
         if key == "seed":
             raise ScenarioError(
@@ -992,16 +991,21 @@ class _PartWriter:
 def _select_rows(
     rows: Iterable[dict[str, Any]], wanted: set[str], retry_errors: bool
 ) -> dict[str, dict[str, Any]]:
-    """One row per wanted run id: a successful row wins over a failed one; else the first."""
+    """One row per wanted run id, from rows in write order.
+
+    The first successful row wins; without one, the latest failed row (a retried run's newer
+    error).  With ``retry_errors`` failed rows are left out, so those runs count as not done.
+    """
     chosen: dict[str, dict[str, Any]] = {}
     for row in rows:
         rid = row.get("run_id")
         if rid not in wanted:
             continue
-        if retry_errors and row.get("error") is not None:
+        failed = row.get("error") is not None
+        if retry_errors and failed:
             continue
         old = chosen.get(rid)
-        if old is None or (old.get("error") is not None and row.get("error") is None):
+        if old is None or old.get("error") is not None:
             chosen[rid] = row
     return chosen
 
@@ -1101,7 +1105,9 @@ class _DaskEngine:
 
         # Dask logs every worker start/stop and, on Ctrl-C, every closed comm: keep that off
         # the terminal (real errors reach the user through the rows and exceptions).
-        for name in ("distributed", "tornado", "asyncio", "bokeh"):
+        names = {"distributed", "tornado", "asyncio", "bokeh"}
+        names |= {n for n in logging.root.manager.loggerDict if n.startswith("distributed.")}
+        for name in sorted(names):
             logger = logging.getLogger(name)
             self._quiet.append((logger, logger.level))
             logger.setLevel(logging.CRITICAL)
@@ -1309,7 +1315,7 @@ def run_sweep(
                     writer.flush()
         finally:
             bar.close()
-        done = _select_rows(_read_parts(out), wanted, retry_errors)
+        done = _select_rows(_read_parts(out), wanted, False)
 
     rows = [done[c.run_id] for c in plan if c.run_id in done]
     table = _build_table(spec, rows)
@@ -1319,6 +1325,8 @@ def run_sweep(
     buf = io.BytesIO()
     pq.write_table(pa.Table.from_pandas(table, preserve_index=False), buf)
     atomic_write_bytes(out / "results.parquet", buf.getvalue())
+    # hand back exactly what a reader of results.parquet gets
+    table = pq.read_table(io.BytesIO(buf.getvalue())).to_pandas()
     summary = summarize(table, spec)
     atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
     if plots and len(table):
