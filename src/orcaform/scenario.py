@@ -63,9 +63,9 @@ _AGENT_KEYS = {
 _LEADER_KEYS = {
     "static": {"start"},
     "line": {"start", "velocity"},
-    "sine": {"start", "velocity", "amplitude", "period"},
-    "circle": {"center", "radius", "period"},
-    "waypoints": {"points", "speed"},
+    "sine": {"start", "velocity", "amplitude", "period", "phase"},
+    "circle": {"center", "radius", "period", "phase", "clockwise"},
+    "waypoints": {"points", "speed", "loop"},
 }
 _LEADER_REQUIRED = {
     "static": set(),
@@ -513,7 +513,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
         k2 = c.number("control.k2", ctl["k2"], low=0.0)
         graph = _graph(c, raw["graph"], n)
         leader = _leader(c, raw["leader"])
-        formation = _formation(c, raw["formation"], n, duration)
+        formation = _formation(c, raw["formation"], n)
 
     ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
     enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
@@ -535,6 +535,13 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source)
+    if leader is not None:
+        from .errors import InputError
+
+        try:
+            scenario.leader_trajectory()
+        except InputError as exc:
+            raise ScenarioError(f"{source}: leader: {exc}", key="leader") from None
     return scenario
 
 
@@ -656,14 +663,17 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
             params[k] = c.point(key, v)
         elif k == "points":
             params[k] = c.points(key, v, min_len=2 if kind == "waypoints" else 1)
-        elif k == "amplitude":
+        elif k in ("amplitude", "phase"):
             params[k] = c.number(key, v)
+        elif k in ("clockwise", "loop"):
+            params[k] = c.boolean(key, v)
         else:  # radius, period, speed
             params[k] = c.number(key, v, low=0.0)
     return LeaderSpec(trajectory=kind, params=params)
 
 
-def _formation(c: _Checker, value: Any, n: int, duration: float) -> FormationSpec:
+def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
+    # Changes after the end are allowed (they never happen): `--duration` may shorten a run.
     f = c.table("formation", value, {"offsets", "changes"})
     if "offsets" not in f:
         raise ScenarioError(f"{c.source}: missing required key 'formation.offsets'",
@@ -680,7 +690,7 @@ def _formation(c: _Checker, value: Any, n: int, duration: float) -> FormationSpe
         for req in ("time", "offsets"):
             if req not in ch:
                 raise ScenarioError(f"{c.source}: missing key '{key}.{req}'", key=f"{key}.{req}")
-        t = c.number(f"{key}.time", ch["time"], low=last, high=duration)
+        t = c.number(f"{key}.time", ch["time"], low=last)
         changes.append((t, c.points(f"{key}.offsets", ch["offsets"], n)))
         last = t
     return FormationSpec(offsets=offsets, changes=tuple(changes))

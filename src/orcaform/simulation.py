@@ -321,7 +321,10 @@ class Simulation:
             phase_of_step = np.zeros(n_steps + 1, dtype=np.int64)
             for k_c in sc.change_steps():
                 phase_of_step[k_c:] += 1
-            change_times = np.array([t for t, _ in sc.formation.changes], dtype=np.float64)
+            change_times = np.array(
+                [t for (t, _), k_c in zip(sc.formation.changes, sc.change_steps())
+                 if k_c <= n_steps], dtype=np.float64,
+            )  # fmt: skip
         else:
             lp_all = lv_all = np.zeros((n_steps + 1, 2))
             phase_offsets = [a.goals]

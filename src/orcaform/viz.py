@@ -64,7 +64,8 @@ def snapshot_rows(result: SimulationResult, count: int | None = None) -> list[in
 
     With ``count=None`` the telling moments: the start, the end, the last row before each
     formation change, and in each phase the row where two agents come closest when that is
-    clearly closer than at the phase's end (the crowded moment of a crossing).  With an integer, ``count`` evenly spaced rows instead.
+    clearly closer than at the phase's end (the crowded moment of a crossing).  With an
+    integer, ``count`` evenly spaced rows instead.
     """
     T = result.time.size
     if count is not None:
