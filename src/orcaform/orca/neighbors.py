@@ -31,10 +31,10 @@ from ..config import KERNEL_FLAGS
 
 __all__ = ["Grid", "build_grid", "choose_cell_size", "query_agent_neighbors"]
 
-# Multiplicative hash constants for cell coordinates (large odd numbers, as in
-# Teschner et al., "Optimized spatial hashing for collision detection").
-_HASH_X = 73856093
-_HASH_Y = 19349663
+# Odd 64-bit constants of the cell hash (a splitmix64-style finaliser): neighbouring cells
+# must land in unrelated buckets, or a regular crowd piles many cells into a few buckets.
+_HASH_X = np.uint64(0x9E3779B97F4A7C15)
+_HASH_M = np.uint64(0xBF58476D1CE4E5B9)
 # Above this many cells per agent the bounding-box grid is replaced by a hash table.
 _DENSE_CELLS_PER_AGENT = 4
 # Relative slack in the cell-rectangle bounds: a point's cell comes from a rounded division,
@@ -52,7 +52,11 @@ def _bucket_count(n):
 
 @njit(**KERNEL_FLAGS)
 def _hash_bucket(cx, cy, mask):
-    return ((cx * _HASH_X) ^ (cy * _HASH_Y)) & mask
+    k = np.uint64(cx) * _HASH_X + np.uint64(cy)
+    k ^= k >> np.uint64(31)
+    k *= _HASH_M
+    k ^= k >> np.uint64(29)
+    return np.int64(k & np.uint64(mask))
 
 
 @njit(**KERNEL_FLAGS)
@@ -234,49 +238,6 @@ def build_grid(positions, h):
 
 
 @njit(**KERNEL_FLAGS)
-def _scan_cell(
-    s, qx, qy, cx, cy, range_sq, max_nbrs, count, order, sx, sy, scx, scy, bucket_start,
-    nx, hashed, mask, nbr_slot, nbr_dsq,
-):
-    """Insert the agents of cell (cx, cy) into the sorted neighbour list; return the count."""
-    if hashed:
-        b = _hash_bucket(cx, cy, mask)
-    else:
-        b = cy * nx + cx
-    for t in range(bucket_start[b], bucket_start[b + 1]):
-        if t == s:
-            continue
-        if hashed and (scx[t] != cx or scy[t] != cy):
-            continue
-        dx = qx - sx[t]
-        dy = qy - sy[t]
-        d = dx * dx + dy * dy
-        tid = order[t]
-        if count < max_nbrs:
-            if not d < range_sq:
-                continue
-            pos = count
-            count += 1
-        else:
-            last_d = nbr_dsq[max_nbrs - 1]
-            if not (d < last_d or (d == last_d and tid < order[nbr_slot[max_nbrs - 1]])):
-                continue
-            pos = max_nbrs - 1
-        # Insertion sort by (squared distance, agent id).
-        while pos > 0:
-            pd = nbr_dsq[pos - 1]
-            if d < pd or (d == pd and tid < order[nbr_slot[pos - 1]]):
-                nbr_dsq[pos] = pd
-                nbr_slot[pos] = nbr_slot[pos - 1]
-                pos -= 1
-            else:
-                break
-        nbr_dsq[pos] = d
-        nbr_slot[pos] = t
-    return count
-
-
-@njit(**KERNEL_FLAGS)
 def query_agent_neighbors(
     s, range_sq, max_nbrs, order, sx, sy, scx, scy, bucket_start, params, iparams,
     nbr_slot, nbr_dsq,
@@ -326,15 +287,15 @@ def query_agent_neighbors(
     edge = min(min(fx, h - fx), min(fy, h - fy))
     max_ring = max(max(cx, nx - 1 - cx), max(cy, ny - 1 - cy))
 
-    count = _scan_cell(
-        s, qx, qy, cx, cy, range_sq, max_nbrs, 0, order, sx, sy, scx, scy, bucket_start,
-        nx, hashed, mask, nbr_slot, nbr_dsq,
-    )
-    for r in range(1, max_ring + 1):
-        cur_sq = nbr_dsq[max_nbrs - 1] if count == max_nbrs else range_sq
-        bound = (r - 1) * h + edge - slack
-        if bound > 0.0 and bound * bound > cur_sq:
-            break
+    count = 0
+    # The current search radius (squared): the agent's own neighbour distance until the list
+    # is full, then the farthest entry.
+    cur_sq = range_sq
+    for r in range(max_ring + 1):
+        if r > 0:
+            bound = (r - 1) * h + edge - slack
+            if bound > 0.0 and bound * bound > cur_sq:
+                break
         for ddy in range(-r, r + 1):
             gy = cy + ddy
             if gy < 0 or gy >= ny:
@@ -342,6 +303,9 @@ def query_agent_neighbors(
             # Vertical gap between the agent and this row of cells.
             lo_y = y0 + gy * h
             gap_y = max(max(lo_y - qy, qy - (lo_y + h)) - slack, 0.0)
+            gap_y_sq = gap_y * gap_y
+            if gap_y_sq > cur_sq:
+                continue
             step = 1 if (ddy == -r or ddy == r) else 2 * r
             for ddx in range(-r, r + 1, step):
                 gx = cx + ddx
@@ -349,11 +313,45 @@ def query_agent_neighbors(
                     continue
                 lo_x = x0 + gx * h
                 gap_x = max(max(lo_x - qx, qx - (lo_x + h)) - slack, 0.0)
-                cur_sq = nbr_dsq[max_nbrs - 1] if count == max_nbrs else range_sq
-                if gap_x * gap_x + gap_y * gap_y > cur_sq:
+                if gap_x * gap_x + gap_y_sq > cur_sq:
                     continue
-                count = _scan_cell(
-                    s, qx, qy, gx, gy, range_sq, max_nbrs, count, order, sx, sy, scx, scy,
-                    bucket_start, nx, hashed, mask, nbr_slot, nbr_dsq,
-                )
+                if hashed:
+                    b = _hash_bucket(gx, gy, mask)
+                else:
+                    b = gy * nx + gx
+                for t in range(bucket_start[b], bucket_start[b + 1]):
+                    if t == s:
+                        continue
+                    if hashed and (scx[t] != gx or scy[t] != gy):
+                        continue
+                    dx = qx - sx[t]
+                    dy = qy - sy[t]
+                    d = dx * dx + dy * dy
+                    if d > cur_sq:
+                        continue
+                    tid = order[t]
+                    if count < max_nbrs:
+                        if not d < range_sq:
+                            continue
+                        pos = count
+                        count += 1
+                    else:
+                        last_d = nbr_dsq[max_nbrs - 1]
+                        if not (d < last_d
+                                or (d == last_d and tid < order[nbr_slot[max_nbrs - 1]])):
+                            continue
+                        pos = max_nbrs - 1
+                    # Insertion sort by (squared distance, agent id).
+                    while pos > 0:
+                        pd = nbr_dsq[pos - 1]
+                        if d < pd or (d == pd and tid < order[nbr_slot[pos - 1]]):
+                            nbr_dsq[pos] = pd
+                            nbr_slot[pos] = nbr_slot[pos - 1]
+                            pos -= 1
+                        else:
+                            break
+                    nbr_dsq[pos] = d
+                    nbr_slot[pos] = t
+                    if count == max_nbrs:
+                        cur_sq = nbr_dsq[max_nbrs - 1]
     return count
