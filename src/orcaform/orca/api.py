@@ -201,12 +201,12 @@ def _count_array(value: Any, name: str, n: int) -> np.ndarray:
 
 
 def _scalar(value: Any, name: str) -> float:
+    if np.ndim(value) != 0:
+        raise InputError(f"{name} must be a scalar > 0, got shape {np.shape(value)}")
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a real number > 0, got {value!r}") from None
-    if np.ndim(value) != 0:
-        raise InputError(f"{name} must be a scalar, got shape {np.shape(value)}")
     if not (math.isfinite(x) and x > 0.0):
         raise InputError(f"{name} must be finite and > 0, got {value!r}")
     return x
