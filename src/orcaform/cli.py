@@ -239,6 +239,8 @@ def format_summary(m: dict[str, Any]) -> str:
         agents = m["deadlock_agents"]
         shown = ", ".join(map(str, agents[:10])) + (" ..." if len(agents) > 10 else "")
         dl = f"YES: agents {shown} stuck from t = {m['deadlock_first_time']:g} s"
+        left = m.get("deadlock_unresolved_agents", [])
+        dl += f", {len(left)} still stuck at the end" if left else ", all got free later"
     else:
         dl = "no"
     rows.append(("deadlock", dl))

@@ -27,7 +27,8 @@ scenario sets ``record_every > 1``).  Keys:
     moves slower than ``deadlock_speed`` *relative to its slot* (``|V - V_L|``) for longer
     than ``deadlock_time``: ORCA's known failure in symmetric crowds.
     ``deadlock_agents`` (1-based), ``deadlock_first_time`` and ``deadlock_episodes``
-    (``agent, start, end`` of each such stretch) say which and when.
+    (``agent, start, end`` of each such stretch) say which and when;
+    ``deadlock_unresolved_agents`` are those still stuck at the end of the run.
 
 Tolerances come from the scenario's ``[metrics]`` table (defaults in
 ``orcaform.scenario.METRICS_DEFAULTS``) or the keyword arguments.
@@ -343,6 +344,10 @@ def compute_metrics(
     out["deadlock"] = bool(episodes)
     out["deadlock_agents"] = sorted({e["agent"] for e in episodes})
     out["deadlock_first_time"] = episodes[0]["start"] if episodes else None
+    # stuck until the end of the run (a jam that later dissolves is still reported above)
+    out["deadlock_unresolved_agents"] = sorted(
+        {e["agent"] for e in episodes if e["end"] == float(time[-1])}
+    )
     out["deadlock_episodes"] = episodes[:_MAX_EPISODES]
     out["deadlock_criteria"] = {
         "distance": float(dl_dist), "speed": float(dl_speed), "time": float(dl_time),

@@ -217,7 +217,8 @@ def plot_errors(
             ax.axvline(tc, color="0.3", ls="--", lw=1.0,
                        label="formation change" if j == 0 and ax is axes[0] else None)  # fmt: skip
         ax.grid(True, lw=0.4, alpha=0.6)
-    axes[0].legend(loc="upper right", fontsize=8, ncols=2 if n <= 6 else 1)
+    if not many or len(result.change_times):
+        axes[0].legend(loc="upper right", fontsize=8, ncols=2 if n <= 6 else 1)
     if n >= 2:
         axes[2].legend(loc="upper right", fontsize=8)
     ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
