@@ -257,6 +257,22 @@ def test_tree_structure_and_splits_are_consistent(seed):
         base += k
 
 
+@pytest.mark.parametrize("seed", [2, 13, 29])
+def test_chunked_split_search_picks_the_same_edges(monkeypatch, seed):
+    """The split search evaluates candidates in chunks; tiny chunks (many chunk boundaries)
+    must give the same tree and splits as one chunk."""
+    import orcaform.orca.obstacles as mod
+
+    polys = random_world(seed).polygons + random_world(seed + 1000).polygons
+    whole = Obstacles(polys)
+    monkeypatch.setattr(mod, "_CHUNK", 3)
+    chunked = Obstacles(polys)
+    assert whole.is_split.any()
+    for a in ("point", "direction", "next", "prev", "is_convex", "tree_vertex", "tree_left",
+              "tree_right"):
+        np.testing.assert_array_equal(getattr(chunked, a), getattr(whole, a))
+
+
 @settings(max_examples=60)
 @given(
     seed=st.integers(0, 2**31),
