@@ -189,9 +189,16 @@ def _hurwitz_tol(s: np.ndarray) -> float:
 
 def decay_rate(G: GraphLike, k1: float, k2: float) -> float:
     """Slowest decay rate of the continuous error, ``-max Re(eig M)`` (1/s).  Positive iff
-    ``M`` is Hurwitz; asymptotically ``|e(t)| ~ exp(-rate t)``."""
+    ``M`` is Hurwitz (rates within the :func:`is_hurwitz` tolerance of 0 are returned as 0);
+    asymptotically ``|e(t)| ~ exp(-rate t)`` for a generic initial error."""
     s = eigenvalues(G, k1, k2, compact=True)
-    return float(-np.max(s.real))
+    return _rate(s)
+
+
+def _rate(s: np.ndarray) -> float:
+    """``-max Re s``, snapped to 0 within the Hurwitz tolerance (no rounding-noise rates)."""
+    rate = float(-np.max(s.real))
+    return 0.0 if abs(rate) <= _hurwitz_tol(s) else rate
 
 
 def is_hurwitz(G: GraphLike, k1: float, k2: float, *, tol: float | None = None) -> bool:
@@ -243,13 +250,30 @@ def lyapunov(
 
 
 # --------------------------------------------------------------------------- discrete bound
+def _block_excess(lam: complex, k1: float, k2: float, dt: float) -> float:
+    """``rho^2 - 1`` for the semi-implicit 2 x 2 block of eigenvalue ``lam`` (< 0: stable).
+
+    With ``z = 1 + w`` the characteristic polynomial becomes ``w^2 + p w + q`` with
+    ``p = k2 lam dt + k1 lam dt^2`` and ``q = k1 lam dt^2``, and ``|z|^2 - 1 = 2 Re w + |w|^2``;
+    unlike ``|z| - 1`` this keeps full relative accuracy for small ``dt``."""
+    w1, w2 = _roots_monic(k2 * lam * dt + k1 * lam * dt * dt, k1 * lam * dt * dt)
+    return max(2.0 * w.real + abs(w) ** 2 for w in (w1, w2))
+
+
+def _roots_monic(p: complex, q: complex) -> tuple[complex, complex]:
+    """Roots of ``w^2 + p w + q`` without cancellation."""
+    disc = np.sqrt(complex(p * p - 4.0 * q))
+    if (np.conj(p) * disc).real < 0:
+        disc = -disc
+    r1 = -0.5 * (p + disc)
+    r2 = q / r1 if r1 != 0 else 0.0
+    return complex(r1), complex(r2)
+
+
 def _block_radius(lam: complex, k1: float, k2: float, dt: float) -> float:
     """Spectral radius of the semi-implicit 2 x 2 block of eigenvalue ``lam``."""
-    c1 = -(2.0 - k2 * lam * dt - k1 * lam * dt * dt)
-    c0 = 1.0 - k2 * lam * dt
-    disc = np.sqrt(complex(c1 * c1 - 4.0 * c0))
-    z1, z2 = 0.5 * (-c1 + disc), 0.5 * (-c1 - disc)
-    return max(abs(z1), abs(z2))
+    w1, w2 = _roots_monic(k2 * lam * dt + k1 * lam * dt * dt, k1 * lam * dt * dt)
+    return max(abs(1.0 + w1), abs(1.0 + w2))
 
 
 def _semi_implicit_bound(lam: complex, k1: float, k2: float) -> float:
@@ -281,7 +305,7 @@ def _semi_implicit_bound(lam: complex, k1: float, k2: float) -> float:
     for lo, hi in zip(points[:-1], points[1:]):
         if hi - lo <= 1e-12 * upper:
             continue
-        if _block_radius(lam, k1, k2, 0.5 * (lo + hi)) >= 1.0:
+        if _block_excess(lam, k1, k2, 0.5 * (lo + hi)) >= 0.0:
             return lo
     return upper
 
@@ -311,7 +335,26 @@ def dt_bound(lam: complex, k1: float, k2: float, scheme: str = "semi_implicit") 
 
 
 def _bound_from_lams(lams: np.ndarray, k1: float, k2: float, scheme: str) -> float:
-    return min((dt_bound(lam, k1, k2, scheme) for lam in lams), default=math.inf)
+    """min over ``lams`` of :func:`dt_bound`, vectorised for the real eigenvalues."""
+    lams = np.asarray(lams, dtype=np.complex128)
+    if lams.size == 0:
+        return math.inf
+    if k1 <= 0 or k2 <= 0:
+        return 0.0
+    s1, s2 = _roots(lams, k1, k2)
+    if max(s1.real.max(), s2.real.max()) >= 0:
+        return 0.0
+    if scheme == "explicit":
+        both = np.concatenate([s1, s2])
+        return float(np.min(-2.0 * both.real / np.abs(both) ** 2))
+    real = np.abs(lams.imag) <= 1e-14 * np.abs(lams)
+    x = lams.real[real]
+    out = math.inf
+    if x.size:
+        out = float(np.min(4.0 / (k2 * x + np.sqrt(k2 * k2 * x * x + 4.0 * k1 * x))))
+    for lam in lams[~real]:
+        out = min(out, _semi_implicit_bound(complex(lam), k1, k2))
+    return out
 
 
 def max_stable_dt(
@@ -440,7 +483,9 @@ class StabilityReport:
             f"leader: {'yes' if self.spanning_tree else 'no'}",
         ]
         if self.unreachable:
-            lines.append("  unreachable followers: " + ", ".join(map(str, self.unreachable)))
+            more = f" ... ({len(self.unreachable)} in all)" if len(self.unreachable) > 20 else ""
+            lines.append("  unreachable followers: "
+                         + ", ".join(map(str, self.unreachable[:20])) + more)
         lines.append(f"  gains: k1 = {self.k1:g}, k2 = {self.k2:g}")
         if self.lb_eigenvalues is not None and self.lb_eigenvalues.size <= 12:
             lam = ", ".join(_cfmt(v) for v in self.lb_eigenvalues)
@@ -469,7 +514,7 @@ def _cfmt(z: complex) -> str:
 
 def _extreme_lams(g: sp.csr_matrix, symmetric: bool, spanning: bool, notes: list[str]):
     """A few extreme eigenvalues of a large sparse ``L + B`` (None when the solver fails)."""
-    from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, eigs, eigsh
+    from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, eigsh
 
     try:
         if symmetric:
@@ -480,14 +525,11 @@ def _extreme_lams(g: sp.csr_matrix, symmetric: bool, spanning: bool, notes: list
                          "computed (sparse eigsh); for symmetric L+B they decide Hurwitz, the "
                          "decay rate and the dt bound exactly")
             return np.concatenate([lo, hi]).astype(np.complex128)
-        k = min(6, g.shape[0] - 2)
-        hi = eigs(g, k=k, which="LM", return_eigenvectors=False, tol=1e-10)
-        lo = (eigs(g.tocsc(), k=k, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
-              if spanning else np.array([0.0]))
-        notes.append(f"large N, directed graph: only {k} largest-magnitude and {k} "
-                     "near-zero eigenvalues of L+B were computed (sparse eigs); Hurwitz, the "
-                     "decay rate and the dt bound are estimates from them")
-        return np.concatenate([lo, hi]).astype(np.complex128)
+        notes.append("large N, directed graph: sparse eigen-solvers are unreliable for "
+                     "non-symmetric L+B (ARPACK often fails to converge); Hurwitz, the decay "
+                     "rate and the dt bound were not computed -- use dense_limit to force a "
+                     "dense solve")
+        return None
     except (ArpackError, ArpackNoConvergence, RuntimeError, ValueError) as exc:
         notes.append(f"large N: the sparse eigen-solver failed ({exc}); spectral quantities "
                      "were skipped")
@@ -558,7 +600,7 @@ def stability_report(
 
     hurwitz = rate = dt_max = dt_exp = None
     if s is not None:
-        rate = float(-np.max(s.real))
+        rate = _rate(s)
         hurwitz = bool(np.max(s.real) < -_hurwitz_tol(s))
         dt_max = _bound_from_lams(lams, k1, k2, "semi_implicit")
         dt_exp = _bound_from_lams(lams, k1, k2, "explicit")
@@ -583,9 +625,11 @@ def stability_report(
         lyap_ok = False
         notes.append("Lyapunov: no positive definite P exists because M is not Hurwitz")
     elif hurwitz and n <= lyapunov_limit:
-        q = np.eye(4 * n) if Q is None else np.asarray(Q, dtype=np.float64)
-        p = lyapunov(g, k1, k2, Q)
-        m = system_matrix(g, k1, k2)
+        # with Q = I the problem splits as P = P0 (x) I_2: check the compact one (8x cheaper)
+        compact = Q is None
+        q = np.eye(2 * n) if compact else np.asarray(Q, dtype=np.float64)
+        p = lyapunov(g, k1, k2, Q, compact=compact)
+        m = system_matrix(g, k1, k2, compact=compact)
         lyap_res = float(np.linalg.norm(m.T @ p + p @ m + q) / np.linalg.norm(q))
         sym = bool(np.allclose(p, p.T, rtol=1e-10, atol=1e-12 * np.abs(p).max()))
         try:

@@ -1,0 +1,362 @@
+"""Tests of orcaform.stability: Lemmas 1-2, Lyapunov, the discrete update and its dt bound."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+from orcaform.errors import InputError
+from orcaform.formation import ConsensusController, square
+from orcaform.graph import Topology, chain, paper_fig2, ring
+from orcaform.leader import make_leader
+from orcaform.stability import (
+    decay_rate,
+    discrete_matrix,
+    dt_bound,
+    eigenvalues,
+    is_hurwitz,
+    lb_eigenvalues,
+    lyapunov,
+    max_stable_dt,
+    spectral_radius,
+    stability_report,
+    system_matrix,
+)
+
+K1, K2 = 1.5, 3.5  # Table 1
+
+
+@st.composite
+def random_graphs(draw, max_n=6, directed=None):
+    n = draw(st.integers(1, max_n))
+    d = draw(st.booleans()) if directed is None else directed
+    pairs = [(i, j) for i in range(1, n + 1) for j in range(1, n + 1) if i != j]
+    if not d:
+        pairs = [(i, j) for i, j in pairs if i < j]
+    edges = draw(st.lists(st.sampled_from(pairs), unique=True)) if pairs else []
+    w = draw(st.lists(st.floats(0.2, 4.0), min_size=len(edges), max_size=len(edges)))
+    b = draw(st.lists(st.sampled_from([0.0, 0.0, 0.3, 1.0, 2.0]), min_size=n, max_size=n))
+    return Topology(n, edges if edges else (), b, weights=w if edges else 1.0, directed=d)
+
+
+gains = st.floats(0.1, 5.0)
+
+
+def hausdorff(a, b):
+    d = np.abs(a[:, None] - b[None, :])
+    return max(d.min(axis=1).max(), d.min(axis=0).max())
+
+
+def error_vector(P, V, H, pl, vl):
+    return np.concatenate([(P - pl - H).ravel(), (V - vl).ravel()])
+
+
+# --------------------------------------------------------------------------- Lemmas 1 and 2
+@given(random_graphs())
+def test_lemma1_spanning_tree_iff_lb_positive_stable(t):
+    lam = np.linalg.eigvals(t.lb_matrix().toarray())
+    assert t.has_spanning_tree() == bool(lam.real.min() > 1e-9)
+
+
+@given(random_graphs(directed=False), gains, gains)
+def test_lemma2_undirected_hurwitz_iff_spanning_tree(t, k1, k2):
+    assert is_hurwitz(t, k1, k2) == t.has_spanning_tree()
+    assert (decay_rate(t, k1, k2) > 0) == t.has_spanning_tree()
+
+
+@given(random_graphs(directed=True), gains, gains)
+def test_lemma2_directed_needs_the_gain_condition(t, k1, k2):
+    """For complex eigenvalues lam of L+B, s^2 + k2 lam s + k1 lam is Hurwitz iff
+    k2^2/k1 > Im(lam)^2 / (Re(lam) |lam|^2): Lemma 2 as printed omits this condition."""
+    lam = np.linalg.eigvals(t.lb_matrix().toarray())
+    if not t.has_spanning_tree():
+        assert not is_hurwitz(t, k1, k2)
+        return
+    need = max(z.imag ** 2 / (z.real * abs(z) ** 2) for z in lam)
+    assume(abs(k2 * k2 / k1 - need) > 1e-6 * (1 + need))
+    assert is_hurwitz(t, k1, k2) == (k2 * k2 / k1 > need)
+
+
+def test_directed_ring_breaks_lemma2_with_table1_gains():
+    t = ring(20, directed=True)
+    assert t.has_spanning_tree()
+    assert lb_eigenvalues(t).real.min() > 0  # L+B positive stable (Lemma 1 holds)
+    assert not is_hurwitz(t, K1, K2)  # ... but M is not Hurwitz
+    m = system_matrix(t, K1, K2)
+    assert np.linalg.eigvals(m).real.max() > 1e-3  # independent check on the dense M
+    report = stability_report(t, K1, K2)
+    assert not report.ok and any("k2^2/k1" in p for p in report.problems)
+    assert is_hurwitz(t, K1, 10.0)  # a larger velocity gain fixes it
+
+
+@given(random_graphs(), gains, gains)
+def test_eigenvalues_from_lb_match_dense_m(t, k1, k2):
+    assume(t.has_spanning_tree())
+    m = system_matrix(t, k1, k2)
+    ours = eigenvalues(t, k1, k2)
+    assert ours.shape == (4 * t.n_followers,)
+    ref = np.linalg.eigvals(m)
+    scale = 1 + np.abs(ref).max()
+    assert hausdorff(ours, ref) < 1e-5 * scale
+    compact = eigenvalues(t, k1, k2, compact=True)
+    assert hausdorff(compact, np.linalg.eigvals(system_matrix(t, k1, k2, compact=True))) \
+        < 1e-5 * scale
+    assert decay_rate(t, k1, k2) == pytest.approx(-ref.real.max(), rel=1e-5, abs=1e-7)
+
+
+def test_system_matrix_layout():
+    t = paper_fig2()
+    g = t.lb_matrix().toarray()
+    m0 = system_matrix(t, K1, K2, compact=True)
+    np.testing.assert_array_equal(m0[:4, :4], 0)
+    np.testing.assert_array_equal(m0[:4, 4:], np.eye(4))
+    np.testing.assert_array_equal(m0[4:, :4], -K1 * g)
+    np.testing.assert_array_equal(m0[4:, 4:], -K2 * g)
+    np.testing.assert_array_equal(system_matrix(t, K1, K2), np.kron(m0, np.eye(2)))
+    np.testing.assert_array_equal(system_matrix(t, K1, K2, sparse=True).toarray(),
+                                  np.kron(m0, np.eye(2)))
+
+
+# --------------------------------------------------------------------------- Lyapunov
+@given(random_graphs(), gains, gains)
+def test_lyapunov_solution_is_spd_and_solves_the_equation(t, k1, k2):
+    assume(is_hurwitz(t, k1, k2))
+    assume(decay_rate(t, k1, k2) > 1e-3)
+    m = system_matrix(t, k1, k2)
+    p = lyapunov(t, k1, k2)
+    q = np.eye(m.shape[0])
+    np.testing.assert_allclose(p, p.T, rtol=0, atol=1e-10 * np.abs(p).max())
+    assert np.linalg.eigvalsh(p).min() > 0
+    assert np.linalg.norm(m.T @ p + p @ m + q) < 1e-8 * np.linalg.norm(q) * max(1, np.abs(p).max())
+
+
+def test_lyapunov_with_given_q_and_the_energy_decreases():
+    t = paper_fig2()
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(16, 16))
+    q = x @ x.T + 16 * np.eye(16)
+    p = lyapunov(t, K1, K2, q)
+    m = system_matrix(t, K1, K2)
+    np.testing.assert_allclose(m.T @ p + p @ m, -q, atol=1e-9)
+    # V = e'Pe/2 has dV/dt = -e'Qe/2 along de/dt = M e
+    e0 = rng.normal(size=16)
+    energy = [0.5 * e @ p @ e for e in (sla.expm(m * s) @ e0 for s in np.linspace(0, 10, 51))]
+    assert np.all(np.diff(energy) < 0)
+    with pytest.raises(InputError, match=r"Q: expected shape \(16, 16\)"):
+        lyapunov(t, K1, K2, np.eye(8))
+    with pytest.raises(InputError, match="positive definite"):
+        lyapunov(t, K1, K2, -np.eye(16))
+
+
+# --------------------------------------------------------------------------- discrete update
+def _iterate(topology, k1, k2, dt, steps, rng):
+    """The simulator's update with avoidance off: V += u dt, then P += V dt."""
+    n = topology.n_followers
+    ctl = ConsensusController(topology, k1, k2)
+    leader = make_leader("line", start=[1.0, -2.0], velocity=[0.3, 0.1])
+    H = rng.normal(size=(n, 2)) * 4
+    P = rng.normal(size=(n, 2)) * 10
+    V = rng.normal(size=(n, 2))
+    errors = []
+    for k in range(steps + 1):
+        pl, vl, al = leader.state(k * dt)
+        errors.append(error_vector(P, V, H, pl, vl))
+        if k == steps:
+            break
+        u = ctl.acceleration(P, V, H, pl, vl, al)
+        V = V + u * dt
+        P = P + V * dt
+    return np.array(errors)
+
+
+def test_discrete_iteration_matches_a_d_power():
+    rng = np.random.default_rng(4)
+    t = Topology(5, [(1, 2), (2, 3), (3, 4), (4, 5), (5, 1), (2, 4)], [1, 0, 0, 0.5, 0],
+                 weights=[1, 2, 0.5, 1, 1.5, 1], directed=True)
+    dt = 0.05
+    errs = _iterate(t, K1, K2, dt, 200, rng)
+    a_d = discrete_matrix(t, K1, K2, dt)
+    expected = errs[0].copy()
+    for k in range(1, 201):
+        expected = a_d @ expected
+        np.testing.assert_allclose(errs[k], expected, rtol=0, atol=1e-9)
+
+
+def test_discrete_matrix_block_form():
+    t = paper_fig2()
+    g = t.lb_matrix().toarray()
+    dt = 0.1
+    a = discrete_matrix(t, K1, K2, dt, compact=True)
+    i = np.eye(4)
+    np.testing.assert_allclose(a[:4, :4], i - dt**2 * K1 * g)
+    np.testing.assert_allclose(a[:4, 4:], dt * i - dt**2 * K2 * g)
+    np.testing.assert_allclose(a[4:, :4], -dt * K1 * g)
+    np.testing.assert_allclose(a[4:, 4:], i - dt * K2 * g)
+    np.testing.assert_allclose(discrete_matrix(t, K1, K2, dt), np.kron(a, np.eye(2)))
+
+
+def test_discrete_converges_to_continuous_at_first_order():
+    rng = np.random.default_rng(9)
+    t = paper_fig2()
+    m = system_matrix(t, K1, K2)
+    horizon = 4.0
+    errs = []
+    for dt in (0.04, 0.02, 0.01, 0.005):
+        steps = round(horizon / dt)
+        e = _iterate(t, K1, K2, dt, steps, np.random.default_rng(9))
+        errs.append(np.linalg.norm(e[-1] - sla.expm(m * horizon) @ e[0]))
+    rng.random()
+    ratios = np.array(errs[:-1]) / np.array(errs[1:])
+    assert np.all((ratios > 1.8) & (ratios < 2.2)), ratios
+
+
+# --------------------------------------------------------------------------- the dt bound
+def test_paper_graph_bound_by_hand():
+    # eigenvalues of L+B for Fig. 2 are (3 +- sqrt 5)/2 and (7 +- sqrt 5)/2 (by symmetry)
+    lam = np.sort(lb_eigenvalues(paper_fig2()).real)
+    np.testing.assert_allclose(lam, [(3 - 5**0.5) / 2, (7 - 5**0.5) / 2, (3 + 5**0.5) / 2,
+                                     (7 + 5**0.5) / 2])
+    lmax = (7 + 5**0.5) / 2
+    # semi-implicit: 4 - 2 k2 lam dt - k1 lam dt^2 > 0 is the binding Jury condition
+    expected = (-K2 * lmax + math.sqrt(K2**2 * lmax**2 + 4 * K1 * lmax)) / (K1 * lmax)
+    got = max_stable_dt(paper_fig2(), K1, K2)
+    assert got == pytest.approx(expected, rel=1e-12)
+    assert got == pytest.approx(0.12062, abs=1e-5)
+    # forward Euler (what PAPER_NOTES' 0.127 s refers to): dt < 2 / |fast root|
+    s_fast = (-K2 * lmax - math.sqrt(K2**2 * lmax**2 - 4 * K1 * lmax)) / 2
+    explicit = max_stable_dt(paper_fig2(), K1, K2, scheme="explicit")
+    assert explicit == pytest.approx(-2 / s_fast, rel=1e-12)
+    assert explicit == pytest.approx(0.12721, abs=1e-5)
+
+
+@pytest.mark.parametrize("topology", [paper_fig2(), chain(6),
+                                      ring(7, directed=True, gain=2.0)],
+                         ids=["paper", "chain6", "directed-ring7"])
+def test_just_below_the_bound_decays_just_above_grows(topology):
+    dt_max = max_stable_dt(topology, K1, K2)
+    assert 0 < dt_max < 1
+    below = discrete_matrix(topology, K1, K2, 0.99 * dt_max)
+    above = discrete_matrix(topology, K1, K2, 1.01 * dt_max)
+    assert np.abs(np.linalg.eigvals(below)).max() < 1
+    assert np.abs(np.linalg.eigvals(above)).max() > 1
+    assert spectral_radius(topology, K1, K2, 0.99 * dt_max) < 1
+    rng = np.random.default_rng(1)
+    e0 = rng.normal(size=below.shape[0])
+    steps = 3000
+    low = np.linalg.matrix_power(below, steps) @ e0
+    high = np.linalg.matrix_power(above, steps) @ e0
+    assert np.linalg.norm(low) < 1e-3 * np.linalg.norm(e0)
+    assert np.linalg.norm(high) > 1e3 * np.linalg.norm(e0)
+    # the simulator loop itself, just below: the formation error shrinks
+    errs = _iterate(topology, K1, K2, 0.99 * dt_max, steps, rng)
+    assert np.linalg.norm(errs[-1]) < 1e-3 * np.linalg.norm(errs[0])
+
+
+def test_complex_eigenvalue_bound_against_a_scan():
+    """Directed graph: the exact per-eigenvalue bound agrees with a fine dt scan of the dense
+    spectral radius (the first unstable step)."""
+    t = Topology(4, [(1, 2), (2, 3), (3, 4), (4, 2)], [1, 0, 0, 0], weights=[1, 2, 1, 3],
+                 directed=True)
+    assert np.abs(lb_eigenvalues(t).imag).max() > 0.1
+    dt_max = max_stable_dt(t, K1, K2)
+    dts = np.linspace(dt_max * 0.5, dt_max * 1.5, 2001)
+    rho = np.array([np.abs(np.linalg.eigvals(discrete_matrix(t, K1, K2, d, compact=True))).max()
+                    for d in dts])
+    first = dts[np.argmax(rho >= 1)]
+    assert abs(first - dt_max) <= 1.01 * (dts[1] - dts[0])
+    for lam in lb_eigenvalues(t):
+        assert dt_bound(lam, K1, K2) >= dt_max
+
+
+def test_no_spanning_tree_has_no_stable_step():
+    t = Topology(3, [(1, 2)], [1, 0, 0])
+    assert max_stable_dt(t, K1, K2) == 0.0
+    assert max_stable_dt(t, K1, K2, scheme="explicit") == 0.0
+    assert spectral_radius(t, K1, K2, 0.01) >= 1.0 - 1e-12
+
+
+# --------------------------------------------------------------------------- the report
+def test_report_for_the_paper_graph():
+    r = stability_report(paper_fig2(), K1, K2, dt=0.05)
+    assert r.ok and r.problems == []
+    d = r.to_dict()
+    json.dumps(d)
+    for key in ("spanning_tree", "unreachable", "hurwitz", "eigenvalues", "decay_rate",
+                "max_stable_dt", "k1", "k2", "dt", "lyapunov_ok"):
+        assert key in d
+    assert d["spanning_tree"] and d["unreachable"] == [] and d["hurwitz"] and d["lyapunov_ok"]
+    assert len(d["eigenvalues"]) == 16 and all(len(p) == 2 for p in d["eigenvalues"])
+    assert d["max_stable_dt"] == pytest.approx(max_stable_dt(paper_fig2(), K1, K2))
+    assert d["decay_rate"] == pytest.approx(-np.linalg.eigvals(
+        system_matrix(paper_fig2(), K1, K2)).real.max(), rel=1e-9)
+    text = r.format()
+    assert "OK" in text and "0.120621" in text and "spanning tree" in text
+
+
+def test_report_problems_are_named():
+    broken = Topology(4, [(1, 2), (3, 4)], [1, 0, 0, 0])
+    r = stability_report(broken, K1, K2)
+    assert not r.ok and r.unreachable == [3, 4]
+    assert any("followers 3, 4" in p for p in r.problems)
+    assert r.hurwitz is False and r.lyapunov_ok is False
+    assert "unreachable followers: 3, 4" in r.format()
+    r = stability_report(paper_fig2(), -1.0, K2)
+    assert any("k1 = -1" in p for p in r.problems)
+    r = stability_report(paper_fig2(), K1, 0.0)
+    assert any("k2 = 0" in p for p in r.problems)
+    r = stability_report(paper_fig2(), K1, K2, dt=0.125)
+    assert any("dt = 0.125" in p and "0.120621" in p for p in r.problems)
+    assert not stability_report(paper_fig2(), K1, K2, dt=0.12).problems
+
+
+def test_report_input_errors():
+    with pytest.raises(InputError, match="dt"):
+        stability_report(paper_fig2(), K1, K2, dt=-0.1)
+    with pytest.raises(InputError, match="k1"):
+        stability_report(paper_fig2(), "fast", K2)
+    with pytest.raises(InputError, match="topology"):
+        stability_report(np.eye(3), K1, K2)
+    with pytest.raises(InputError, match="scheme"):
+        max_stable_dt(paper_fig2(), K1, K2, scheme="rk4")
+
+
+def test_sparse_path_agrees_with_dense():
+    t = ring(300, pinned=[1, 150])
+    dense = stability_report(t, K1, K2, dt=0.05, lyapunov_limit=0)
+    sparse = stability_report(t, K1, K2, dt=0.05, dense_limit=100)
+    assert sparse.eigenvalues is None and any("large N" in n for n in sparse.notes)
+    assert sparse.hurwitz and dense.hurwitz
+    assert sparse.decay_rate == pytest.approx(dense.decay_rate, rel=1e-7)
+    assert sparse.max_stable_dt == pytest.approx(dense.max_stable_dt, rel=1e-9)
+    json.dumps(sparse.to_dict())
+
+
+def test_large_directed_graph_is_skipped_gracefully():
+    r = stability_report(ring(50, directed=True), K1, K2, dt=0.05, dense_limit=20)
+    assert r.hurwitz is None and r.max_stable_dt is None
+    assert any("directed" in n for n in r.notes)
+    json.dumps(r.to_dict())
+
+
+def test_square_formation_error_follows_expm():
+    """Continuous consequence of the Theorem: e(t) = expm(M t) e(0) decays, no slower than
+    decay_rate, and exactly at decay_rate along the slowest eigenvector."""
+    t = paper_fig2()
+    m = system_matrix(t, K1, K2)
+    rate = decay_rate(t, K1, K2)
+    p0 = np.array([[-10.0, -10.0], [10.0, -10.0], [-10.0, 10.0], [10.0, 10.0]])
+    e0 = error_vector(p0, np.zeros((4, 2)), square(10.0), np.zeros(2), np.array([0.2, 0.0]))
+    norms = [np.linalg.norm(sla.expm(m * s) @ e0) for s in (0.0, 50.0, 100.0, 150.0)]
+    assert np.all(np.diff(norms) < 0)
+    assert math.log(norms[2] / norms[3]) / 50.0 >= rate * (1 - 1e-3)
+    w, vecs = np.linalg.eig(m)
+    slow = vecs[:, np.argmax(w.real)].real
+    n10 = np.linalg.norm(sla.expm(m * 10.0) @ slow)
+    n20 = np.linalg.norm(sla.expm(m * 20.0) @ slow)
+    assert math.log(n10 / n20) / 10.0 == pytest.approx(rate, rel=1e-6)
