@@ -118,6 +118,21 @@ class Obstacles:
     counts on both sides of its line (an edge within ``RVO_EPSILON`` of the line counts on
     that side), and every edge crossing the line is cut in two at the crossing.  Building
     costs ``O(m^2)`` per tree level; see ``docs/obstacles.md``.
+
+    Examples
+    --------
+    A U-shaped (non-convex) block.  The tree build splits it along the line through the
+    inner edge (11, -2) -> (11, -7), which cuts the bottom edge at x = 11, and then along
+    y = -7, which cuts the left edge; pyrvo (RVO2) gives the same vertices.
+
+    >>> u = Obstacles([[(4, -10), (14, -10), (14, -2), (11, -2), (11, -7), (7, -7),
+    ...                 (7, -2), (4, -2)]])
+    >>> u.num_vertices, u.point[u.is_split].tolist()
+    (10, [[11.0, -10.0], [4.0, -7.0]])
+    >>> u.is_convex.tolist()
+    [True, True, True, True, False, False, True, True, True, True]
+    >>> u.next.tolist()   # bottom edge 0 -> 8 -> 1, left edge 7 -> 9 -> 0
+    [8, 2, 3, 4, 5, 6, 7, 9, 1, 0]
     """
 
     def __init__(self, polygons: Sequence[ArrayLike]):
