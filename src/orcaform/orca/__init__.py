@@ -7,5 +7,6 @@ from __future__ import annotations
 
 from .api import compute_velocities
 from .obstacles import Obstacles
+from .simulator import Simulator
 
-__all__ = ["Obstacles", "compute_velocities"]
+__all__ = ["Obstacles", "Simulator", "compute_velocities"]

@@ -1,0 +1,99 @@
+"""compute_velocities against pyrvo (RVO2 in float32) stepped live.
+
+pyrvo runs its own trajectory; at every step its state (positions, velocities, preferred
+velocities: float32 values, exactly representable in float64) goes into compute_velocities,
+and our new velocities are compared with the ones RVO2 computed in that ``do_step``, by the
+reference README's float64-vs-float32 rule.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from orcaform.orca import Obstacles, compute_velocities
+
+pyrvo = __import__("pytest").importorskip("pyrvo")
+
+OBSTACLE_SETS = {
+    "none": [],
+    "convex": [[(-2.0, -1.0), (2.0, -1.0), (2.0, 1.0), (-2.0, 1.0)]],
+    "nonconvex": [[(3.0, -6.0), (9.0, -6.0), (9.0, 0.0), (7.5, 0.0), (7.5, -4.5), (4.5, -4.5),
+                   (4.5, 0.0), (3.0, 0.0)]],
+    "segments": [[(-6.0, 2.0), (-2.0, 6.0)], [(2.0, 4.0), (6.0, 4.0)]],
+    "mixed": [[(-2.0, -1.0), (2.0, -1.0), (0.0, 2.0)],
+              [(3.0, -6.0), (9.0, -6.0), (9.0, 0.0), (7.5, 0.0), (7.5, -4.5), (4.5, -4.5),
+               (4.5, 0.0), (3.0, 0.0)],
+              [(-8.0, -8.0), (-4.0, -8.0)]],
+}
+
+
+def _f32(x):
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+def _run_pair(seed, n, dense, obstacle_key, steps=100):
+    rng = np.random.default_rng(seed)
+    box = 2.5 if dense else 9.0
+    pos0 = _f32(rng.uniform(-box, box, (n, 2)))
+    goals = _f32(rng.uniform(-9.0, 9.0, (n, 2)))
+    params = {
+        "radius": _f32(rng.uniform(0.2, 0.7, n)),
+        "max_speed": _f32(rng.uniform(0.5, 2.0, n)),
+        "neighbor_dist": _f32(rng.uniform(2.0, 10.0, n)),
+        "max_neighbors": rng.integers(1, 12, n),
+        "time_horizon": _f32(rng.uniform(0.5, 5.0, n)),
+        "time_horizon_obst": _f32(rng.uniform(0.5, 5.0, n)),
+    }
+    dt = float(np.float32(0.2))
+    sim = pyrvo.RVOSimulator()
+    sim.set_time_step(dt)
+    for i in range(n):
+        sim.add_agent(tuple(pos0[i]), float(params["neighbor_dist"][i]),
+                      int(params["max_neighbors"][i]), float(params["time_horizon"][i]),
+                      float(params["time_horizon_obst"][i]), float(params["radius"][i]),
+                      float(params["max_speed"][i]), (0.0, 0.0))
+    polygons = [_f32(p) for p in OBSTACLE_SETS[obstacle_key]]
+    for poly in polygons:
+        sim.add_obstacle([tuple(v) for v in poly])
+    sim.process_obstacles()
+    obstacles = Obstacles(polygons) if polygons else None
+
+    errors = []
+    for _ in range(steps):
+        pos = np.array([sim.get_agent_position(i).to_tuple() for i in range(n)])
+        vel = np.array([sim.get_agent_velocity(i).to_tuple() for i in range(n)])
+        d = goals - pos
+        dist = np.hypot(d[:, 0], d[:, 1])
+        speed = params["max_speed"]
+        pref = np.where((dist > speed * dt)[:, None],
+                        d / np.maximum(dist, 1e-12)[:, None] * speed[:, None], d / dt)
+        for i in range(n):
+            sim.set_agent_pref_velocity(i, (float(pref[i, 0]), float(pref[i, 1])))
+        pref = np.array([sim.get_agent_pref_velocity(i).to_tuple() for i in range(n)])
+        sim.do_step()
+        theirs = np.array([sim.get_agent_velocity(i).to_tuple() for i in range(n)])
+        ours = compute_velocities(pos, vel, pref, time_step=dt, obstacles=obstacles, **params)
+        assert np.all(np.isfinite(ours))
+        errors.append(np.hypot(*(ours - theirs).T))
+    return np.concatenate(errors)
+
+
+def _check_float32_rule(err):
+    worst = float(err.max())
+    assert np.mean(err <= 1e-3) >= 0.998, worst
+    assert np.mean(err <= 1e-5) >= 0.99, worst
+    assert worst <= 5e-2
+
+
+@settings(max_examples=12)
+@given(st.integers(0, 2**31), st.integers(2, 30), st.booleans(),
+       st.sampled_from(sorted(OBSTACLE_SETS)))
+def test_matches_pyrvo_each_step(seed, n, dense, obstacle_key):
+    _check_float32_rule(_run_pair(seed, n, dense, obstacle_key))
+
+
+def test_matches_pyrvo_dense_crowd_with_overlaps():
+    # 60 agents packed in a 5 x 5 box, so many start overlapping (the collision branch).
+    _check_float32_rule(_run_pair(12345, 60, True, "mixed", steps=120))

@@ -1,0 +1,85 @@
+"""Simulator: the RVO2-style wrapper is compute_velocities plus RVO2's update, nothing else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orcaform.errors import InputError
+from orcaform.orca import Obstacles, Simulator, compute_velocities
+
+SQUARE = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+
+
+def test_step_is_compute_velocities_then_update():
+    rng = np.random.default_rng(5)
+    sim = Simulator(0.2, radius=0.4, max_speed=1.2, neighbor_dist=6.0, max_neighbors=6,
+                    time_horizon=3.0, time_horizon_obst=2.0)
+    n = 25
+    pos = rng.uniform(-6.0, 6.0, (n, 2))
+    pos[np.hypot(*pos.T) < 2.0] += 3.0
+    radius = rng.uniform(0.2, 0.5, n)
+    for i in range(n):
+        assert sim.add_agent(pos[i], radius=radius[i]) == i
+    sim.add_obstacle(SQUARE)
+    sim.process_obstacles()
+    obstacles = Obstacles([SQUARE])
+    vel = np.zeros((n, 2))
+    goals = -pos
+    for _ in range(30):
+        pref = goals - pos
+        pref /= np.maximum(np.hypot(*pref.T), 1.0)[:, None]
+        sim.set_pref_velocities(pref)
+        sim.step()
+        vel = compute_velocities(pos, vel, pref, time_step=0.2, radius=radius, max_speed=1.2,
+                                 neighbor_dist=6.0, max_neighbors=6, time_horizon=3.0,
+                                 time_horizon_obst=2.0, obstacles=obstacles)
+        pos = pos + vel * 0.2
+        assert np.array_equal(sim.velocities, vel)
+        assert np.array_equal(sim.positions, pos)
+    assert sim.global_time == pytest.approx(6.0)
+    assert sim.num_agents == n
+    assert np.array_equal(sim.agent_params()["radius"], radius)
+
+
+def test_obstacles_take_effect_only_after_processing():
+    sim = Simulator(0.25, radius=0.3, max_speed=1.0)
+    sim.add_agent((-3.0, 0.0), pref_velocity=(1.0, 0.0))
+    sim.add_obstacle(SQUARE)
+    free = sim.compute_new_velocities()
+    np.testing.assert_array_equal(free, [[1.0, 0.0]])
+    sim.process_obstacles()
+    assert sim.obstacles is not None and sim.obstacles.num_vertices == 4
+    blocked = sim.compute_new_velocities()
+    assert blocked[0, 0] < 1.0
+
+
+def test_set_pref_velocity_one_agent_and_views_are_read_only():
+    sim = Simulator(0.1)
+    for x in range(3):
+        sim.add_agent((100.0 * x, 0.0))
+    sim.set_pref_velocity(1, (0.5, 0.25))
+    assert np.array_equal(sim.pref_velocities, [[0, 0], [0.5, 0.25], [0, 0]])
+    with pytest.raises(ValueError):
+        sim.positions[0, 0] = 1.0
+    sim.step()
+    np.testing.assert_allclose(sim.positions[1], [100.05, 0.025])
+    # Many agents: the state arrays grow.
+    for x in range(40):
+        sim.add_agent((0.0, 5.0 + 3.0 * x))
+    assert sim.positions.shape == (43, 2)
+
+
+@pytest.mark.parametrize("call", [
+    lambda: Simulator(0.0),
+    lambda: Simulator(0.1, radiuss=1.0),
+    lambda: Simulator(0.1).add_agent((0.0, 0.0), radius=-1.0),
+    lambda: Simulator(0.1).add_agent((0.0, np.nan)),
+    lambda: Simulator(0.1).add_agent((0.0, 0.0), max_neighbors=1.5),
+    lambda: Simulator(0.1).set_pref_velocity(0, (1.0, 0.0)),
+    lambda: Simulator(0.1).set_pref_velocities(np.zeros((2, 2))),
+    lambda: Simulator(0.1).add_obstacle([(0.0, 0.0)]),
+])
+def test_bad_input_raises_input_error(call):
+    with pytest.raises(InputError):
+        call()
