@@ -521,3 +521,24 @@ def test_arrays_are_read_only_and_typed():
         obst.point[0, 0] = 1.0
     assert len(obst) == obst.num_vertices == 14 + int(obst.is_split.sum())
     np.testing.assert_array_equal(obst.polygons[0], np.array(SQUARE))
+
+
+# ---------------------------------------------------------------------------- documentation
+def test_docstring_examples_run():
+    import doctest
+
+    import orcaform.orca.obstacles as mod
+
+    result = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_docs_example_runs():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "obstacles.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    ns: dict = {}
+    exec(compile(code, "docs/obstacles.md", "exec"), ns)
+    assert ns["walls"].num_vertices == 16 and int(ns["walls"].is_split.sum()) == 6
+    np.testing.assert_allclose(ns["v"], [[0.0, -0.35], [0.1, 0.0]], atol=1e-12)
