@@ -379,6 +379,33 @@ def test_agent_just_outside_vertex_or_edge(pos, vel):
     assert np.all(np.isfinite(got))
 
 
+@pytest.mark.parametrize(
+    "pos", [(3.0, 0.0), (-2.5, 0.0), (0.0, -3.0), (0.0, 4.0), (2.0, -0.7), (-0.4, 2.0)]
+)
+@pytest.mark.parametrize("vel", [(0.0, 0.0), (-1.0, 0.3), (0.5, 1.0)])
+def test_agent_on_the_line_through_an_edge(pos, vel):
+    """leftOf = 0 for a tree node: the query goes left first and still visits the right."""
+    obst = Obstacles([SQUARE, [(-3.0, -3.0), (5.0, -2.0)]])
+    _both(obst, pos, vel, radius=0.4, th=2.0, ms=1.5)
+    range_sq = (2.0 * 1.5 + 0.4) ** 2
+    ids, _ = kernel_neighbors(obst, pos, range_sq)
+    assert sorted(ids) == sorted(v for _, v in brute_obstacle_neighbors(pos, range_sq, obst))
+
+
+@pytest.mark.parametrize(
+    "pos", [(7.0, -10.0), (11.0, -10.0), (7.0, -10.5), (11.0, -10.0 - 1e-12), (9.0, -10.2),
+            (7.0, -7.0), (11.0, -7.0 + 1e-9)]
+)
+@pytest.mark.parametrize("vel", [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0)])
+def test_agent_at_or_near_split_vertices(rvo2_reference_dir, pos, vel):
+    obst = reference_obstacles(load_meta(rvo2_reference_dir, "random_mix"))
+    got = _both(obst, pos, vel, radius=0.6, th=3.0, ms=2.0)
+    assert np.all(np.isfinite(got))
+    range_sq = (3.0 * 2.0 + 0.6) ** 2
+    ids, _ = kernel_neighbors(obst, pos, range_sq)
+    assert sorted(ids) == sorted(v for _, v in brute_obstacle_neighbors(pos, range_sq, obst))
+
+
 def test_collision_with_segment_gives_line_through_origin():
     obst = Obstacles([SQUARE])
     got = _both(obst, (1.0, -0.2), (0.3, 0.4))  # 0.2 < radius below the bottom edge
