@@ -31,9 +31,10 @@ from orcaform.errors import InputError
 
 __all__ = ["Obstacles"]
 
-# Rows of the edge-pair matrices evaluated at once when choosing a split edge; bounds the
-# scratch memory of the tree build to about 16 * _CHUNK * m bytes per array.
+# Candidate rows of the edge-pair matrices evaluated at once when choosing a split edge, and
+# the most matrix cells per chunk: bounds the tree build's scratch to a few tens of MB.
 _CHUNK = 512
+_MAX_CELLS = 1 << 21
 
 
 def _as_polygon(poly: Any, i: int) -> np.ndarray:
@@ -366,6 +367,8 @@ def _build_tree(pts, dirs, nxt, prv, convex, split):
 def _split_node(edges, pts, dirs, nxt, prv, convex, split):
     """Choose the splitting edge of one node, split crossing edges, return both sides."""
     n = len(edges)
+    if n == 1:
+        return [], [], edges[0]
     a = np.array([pts[j] for j in edges], dtype=np.float64).reshape(n, 2)
     b = np.array([pts[nxt[j]] for j in edges], dtype=np.float64).reshape(n, 2)
     x1, y1 = a[:, 0], a[:, 1]
@@ -377,8 +380,9 @@ def _split_node(edges, pts, dirs, nxt, prv, convex, split):
     best_key = (n, n)
     best_i = 0
     best_counts = (n, n)
-    for r0 in range(0, n, _CHUNK):
-        r1 = min(n, r0 + _CHUNK)
+    chunk = max(1, min(_CHUNK, _MAX_CELLS // n))
+    for r0 in range(0, n, chunk):
+        r1 = min(n, r0 + chunk)
         ax, ay = x1[r0:r1, None], y1[r0:r1, None]
         bx, by = x2[r0:r1, None], y2[r0:r1, None]
         j1 = (ax - x1[None, :]) * (by - ay) - (ay - y1[None, :]) * (bx - ax)
