@@ -520,12 +520,26 @@ def test_growing_a_sweep_reuses_finished_runs(reference, tmp_path):
     pd.testing.assert_frame_equal(stable(grown.table), stable(ref.table))
 
 
-def test_finished_rows_are_persisted_as_they_come(reference, tmp_path):
-    spec, _ = reference
+def interrupting_runner(base: str, overrides: dict) -> dict:
+    """Ctrl-C arriving during the 8th run (time horizon 2, seed 1)."""
+    if overrides["agents.time_horizon"] == 2.0 and overrides["seed"] == 1:
+        raise KeyboardInterrupt
+    return fake_runner(base, overrides)
+
+
+def test_rows_are_persisted_in_batches_and_compacted_at_the_end(reference, tmp_path):
+    spec, ref = reference
     out = tmp_path / "out"
-    run_sweep(spec, out, workers=0, runner=fake_runner, plots=False, flush_every=5)
-    sizes = sorted(len(pd.read_parquet(p)) for p in (out / "parts").glob("part-*.parquet"))
-    assert sizes == [2, 5, 5]
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out, workers=0, runner=interrupting_runner, flush_every=5,
+                  flush_seconds=math.inf)
+    parts = sorted((out / "parts").glob("part-*.parquet"))
+    assert [len(pd.read_parquet(p)) for p in parts] == [5, 2]  # a batch, then the rest
     assert not list((out / "parts").glob(".*"))  # no temporary files left behind
+    assert not (out / "results.parquet").exists()
+    resumed = run_sweep(spec, out, workers=0, runner=fake_runner, plots=False)
+    assert resumed.n_skipped == 7 and resumed.n_ran == 5
+    pd.testing.assert_frame_equal(stable(resumed.table), stable(ref.table))
+    parts = sorted((out / "parts").glob("part-*.parquet"))
+    assert [len(pd.read_parquet(p)) for p in parts] == [12]
     assert json.loads((out / "sweep.json").read_text())["runs"] == 6
-    assert math.isclose(sum(sizes), 12)

@@ -988,6 +988,23 @@ class _PartWriter:
         self.buffer = []
 
 
+def _compact_parts(out_dir: Path, rows: list[dict[str, Any]]) -> None:
+    """Replace the many small part files by one holding ``rows`` (the selected rows).
+
+    The new part is written (atomically) before the old ones are removed, so an interruption
+    here leaves duplicates, which reading tolerates, and never loses a row.  Rows of other
+    sweeps that shared the folder are dropped.
+    """
+    old = sorted(_parts_dir(out_dir).glob("part-*.parquet"))
+    if len(old) <= 1:
+        return
+    writer = _PartWriter(out_dir, len(rows) + 1, math.inf)
+    writer.buffer = list(rows)
+    writer.flush()
+    for path in old:
+        path.unlink(missing_ok=True)
+
+
 def _select_rows(
     rows: Iterable[dict[str, Any]], wanted: set[str], retry_errors: bool
 ) -> dict[str, dict[str, Any]]:
@@ -1068,14 +1085,24 @@ class _SerialEngine:
 
     def __init__(self, warm_up: WarmUp | None):
         self.warm_up = warm_up
+        self._threads: int | None = None
 
     def __enter__(self) -> _SerialEngine:
+        # as in the Dask workers: one numba thread (the kernels' prange over a handful of
+        # agents costs more in thread wake-ups than it gains)
+        import numba
+
+        self._threads = numba.get_num_threads()
+        numba.set_num_threads(1)
         if self.warm_up is not None:
             self.warm_up()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        return None
+        if self._threads is not None:
+            import numba
+
+            numba.set_num_threads(self._threads)
 
     def rows(self, chunks: list[list[RunCase]], runner: Runner) -> Iterator[dict[str, Any]]:
         for chunk in chunks:
@@ -1222,8 +1249,8 @@ def run_sweep(
     warm_up: WarmUp | None = None,
     progress: bool = False,
     chunk_size: int = 1,
-    flush_every: int = 25,
-    flush_seconds: float = 5.0,
+    flush_every: int = 50,
+    flush_seconds: float = 1.0,
     retry_errors: bool = False,
     plots: bool = True,
     timeout: float = 60.0,
@@ -1316,6 +1343,7 @@ def run_sweep(
         finally:
             bar.close()
         done = _select_rows(_read_parts(out), wanted, False)
+        _compact_parts(out, [done[c.run_id] for c in plan if c.run_id in done])
 
     rows = [done[c.run_id] for c in plan if c.run_id in done]
     table = _build_table(spec, rows)

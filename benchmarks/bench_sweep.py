@@ -1,0 +1,88 @@
+"""Sweep throughput: runs per second with 0 (in-process), 1 and 2 Dask workers.
+
+    python benchmarks/bench_sweep.py [--runs 40] [--workers 0 1 2] [--json out.json]
+
+Runs the same sweep (paper-1, 200 s = 4000 steps per run, random starts in a 30 m box, the
+Table 1 time horizon) once per worker count, each into a fresh folder, and reports the
+running phase's runs/s (cluster start-up and warm-up excluded, reported separately), the
+speed-up over one worker, and for comparison the cost of one run in a fresh Python process (what
+a shell loop over ``orcaform run`` pays: import + numba cache load per run).  The machine's load
+average is printed because other work on the same cores changes the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from orcaform.sweep import parse_sweep, run_sweep
+
+SWEEP = {
+    "name": "bench",
+    "base": "paper-1",
+    "runs": 40,
+    "initial": {"positions": {"box": [[-15.0, -15.0], [15.0, 15.0]], "min_spacing": 1.0}},
+}
+
+
+def fresh_process_run_seconds() -> float:
+    code = (
+        "from orcaform.sweep import default_runner; "
+        "default_runner('paper-1', {'seed': 0})"
+    )
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--runs", type=int, default=40, help="runs per measurement (default 40)")
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--json", type=Path, help="also write the numbers here")
+    args = ap.parse_args()
+
+    spec = parse_sweep({**SWEEP, "runs": args.runs}, name="bench")
+    results = {"runs": args.runs, "cpu_count": os.cpu_count(), "loadavg_before": os.getloadavg()}
+    per_workers = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w in args.workers:
+            t0 = time.perf_counter()
+            outcome = run_sweep(spec, Path(tmp) / f"w{w}", workers=w, plots=False)
+            total = time.perf_counter() - t0
+            assert outcome.n_ran == args.runs and outcome.n_failed == 0
+            per_workers[w] = {
+                "runs_per_second": outcome.runs_per_second,
+                "running_seconds": outcome.elapsed,
+                "total_seconds": total,
+                "overhead_seconds": total - outcome.elapsed,
+                "mean_run_wall_time": float(outcome.table["wall_time"].mean()),
+            }
+            print(
+                f"workers={w}: {outcome.runs_per_second:6.2f} runs/s "
+                f"({outcome.elapsed:.1f} s running, {total - outcome.elapsed:.1f} s start-up, "
+                f"warm-up and writing; mean run {per_workers[w]['mean_run_wall_time']:.3f} s)",
+                flush=True,
+            )
+    results["workers"] = per_workers
+    if 1 in per_workers and 2 in per_workers:
+        speedup = per_workers[2]["runs_per_second"] / per_workers[1]["runs_per_second"]
+        results["speedup_2_over_1"] = speedup
+        print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x")
+    fresh = fresh_process_run_seconds()
+    results["fresh_process_run_seconds"] = fresh
+    print(f"one run in a fresh process (import + cache load + run): {fresh:.2f} s")
+    results["loadavg_after"] = os.getloadavg()
+    print(f"load average before/after: {results['loadavg_before']} / {results['loadavg_after']}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":  # the Dask workers are spawned: guard the main module
+    main()
