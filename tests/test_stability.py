@@ -324,12 +324,23 @@ def test_report_input_errors():
         stability_report(np.eye(3), K1, K2)
     with pytest.raises(InputError, match="scheme"):
         max_stable_dt(paper_fig2(), K1, K2, scheme="rk4")
+    with pytest.raises(InputError, match=r"Q: expected shape \(16, 16\)"):
+        stability_report(Topology(4, [(1, 2)], [1, 0, 0, 0]), K1, K2, Q=np.eye(3))
+
+
+@pytest.mark.parametrize("module", ["graph", "leader", "formation", "stability"])
+def test_docstring_examples(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(f"orcaform.{module}"))
+    assert result.failed == 0
 
 
 def test_sparse_path_agrees_with_dense():
     t = ring(300, pinned=[1, 150])
     dense = stability_report(t, K1, K2, dt=0.05, lyapunov_limit=0)
-    sparse = stability_report(t, K1, K2, dt=0.05, dense_limit=100)
+    sparse = stability_report(t, K1, K2, dt=0.05, dense_limit=100, lyapunov_limit=0)
     assert sparse.eigenvalues is None and any("large N" in n for n in sparse.notes)
     assert sparse.hurwitz and dense.hurwitz
     assert sparse.decay_rate == pytest.approx(dense.decay_rate, rel=1e-7)

@@ -443,7 +443,7 @@ def k_nearest(
     positions: ArrayLike, k: int, *, pinned: int | Sequence[int] | str = 1, gain: float = 1.0,
     weight: float = 1.0, directed: bool = False,
 ) -> Topology:
-    """Each follower receives from its ``k`` nearest followers (Euclidean, ties by id).
+    """Each follower receives from its ``k`` nearest followers (Euclidean distance).
 
     Parameters
     ----------

@@ -236,7 +236,17 @@ def lyapunov(
         p0 = sla.solve_continuous_lyapunov(m0.T, -np.eye(2 * n))
         p0 = 0.5 * (p0 + p0.T)
         return p0 if compact else np.kron(p0, np.eye(2))
-    q = np.asarray(Q, dtype=np.float64)
+    q = _check_q(Q, size, n)
+    m = system_matrix(g, k1, k2, compact=compact)
+    p = sla.solve_continuous_lyapunov(m.T, -q)
+    return 0.5 * (p + p.T)
+
+
+def _check_q(Q: ArrayLike, size: int, n: int) -> np.ndarray:
+    try:
+        q = np.asarray(Q, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"Q: expected a ({size}, {size}) matrix, got {Q!r}") from exc
     if q.shape != (size, size):
         raise InputError(f"Q: expected shape ({size}, {size}) for N = {n} followers, got "
                          f"{q.shape}")
@@ -244,9 +254,7 @@ def lyapunov(
         raise InputError("Q: expected a finite symmetric matrix")
     if np.min(np.linalg.eigvalsh(q)) <= 0:
         raise InputError("Q: expected a positive definite matrix (all eigenvalues > 0)")
-    m = system_matrix(g, k1, k2, compact=compact)
-    p = sla.solve_continuous_lyapunov(m.T, -q)
-    return 0.5 * (p + p.T)
+    return q
 
 
 # --------------------------------------------------------------------------- discrete bound
@@ -516,11 +524,13 @@ def _extreme_lams(g: sp.csr_matrix, symmetric: bool, spanning: bool, notes: list
     """A few extreme eigenvalues of a large sparse ``L + B`` (None when the solver fails)."""
     from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, eigsh
 
+    # a fixed start vector keeps ARPACK deterministic (its default is random)
+    v0 = np.random.default_rng(0).random(g.shape[0]) + 0.5
     try:
         if symmetric:
-            hi = eigsh(g, k=1, which="LA", return_eigenvectors=False, tol=1e-10)
-            lo = (eigsh(g, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
-                  if spanning else np.array([0.0]))
+            hi = eigsh(g, k=1, which="LA", return_eigenvectors=False, tol=1e-10, v0=v0)
+            lo = (eigsh(g, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10,
+                        v0=v0) if spanning else np.array([0.0]))
             notes.append("large N: only the smallest and largest eigenvalues of L+B were "
                          "computed (sparse eigsh); for symmetric L+B they decide Hurwitz, the "
                          "decay rate and the dt bound exactly")
@@ -570,6 +580,8 @@ def stability_report(
     k1, k2 = _gain(k1, "k1"), _gain(k2, "k2")
     dt = None if dt is None else _dt(dt)
     n = topology.n_followers
+    if Q is not None:
+        Q = _check_q(Q, 4 * n, n)
     g = topology.lb_matrix()
     symmetric = topology.is_symmetric()
     problems: list[str] = []
