@@ -202,7 +202,6 @@ def test_discrete_matrix_block_form():
 
 
 def test_discrete_converges_to_continuous_at_first_order():
-    rng = np.random.default_rng(9)
     t = paper_fig2()
     m = system_matrix(t, K1, K2)
     horizon = 4.0
@@ -211,7 +210,6 @@ def test_discrete_converges_to_continuous_at_first_order():
         steps = round(horizon / dt)
         e = _iterate(t, K1, K2, dt, steps, np.random.default_rng(9))
         errs.append(np.linalg.norm(e[-1] - sla.expm(m * horizon) @ e[0]))
-    rng.random()
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
     assert np.all((ratios > 1.8) & (ratios < 2.2)), ratios
 
