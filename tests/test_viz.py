@@ -49,6 +49,11 @@ def test_trajectories_figure(tmp_path: Path):
     assert k - 1 in rows  # just before the swap
     assert any(k < r < k + 600 for r in rows)  # the crowded moment of the swap
     _nontrivial_png(atomic_savefig(fig, tmp_path / "t.png", dpi=80))
+    # the zoom panel shows the closest approach with discs of the agents' true radius
+    zoom = fig.axes[2]
+    assert "closest approach" in zoom.get_title()
+    radii = sorted({round(c.get_radius(), 12) for c in zoom.patches})
+    assert radii == [0.3]
 
 
 def test_errors_figure(tmp_path: Path):
@@ -78,7 +83,8 @@ def test_goal_scenario_figures_with_obstacles(tmp_path: Path):
 
 def test_result_plot_delegates():
     res = Simulation(load_scenario("paper-2", {"duration": 5.0})).run()
-    assert len(res.plot().axes) == 1
+    assert len(res.plot().axes) == 3  # paths, legend, closest-approach zoom
+    assert len(res.plot(zoom=False).axes) == 1
     assert len(res.plot("errors").axes) == 3
 
 

@@ -98,7 +98,8 @@ def plot_trajectories(
     *,
     snapshots: int | None = None,
     title: str | None = None,
-    figsize: tuple[float, float] = (9.0, 6.0),
+    zoom: bool = True,
+    figsize: tuple[float, float] = (10.0, 6.0),
 ) -> Figure:
     """Paths of all agents and the leader (the paper's Fig. 3/4).
 
@@ -111,6 +112,9 @@ def plot_trajectories(
         an integer draws that many evenly spaced ones; 0 none.
     title : str, optional
         Defaults to the scenario name and whether collision avoidance was on.
+    zoom : bool
+        Add a panel with the closest approach of two agents, discs drawn to scale (runs of
+        at most 12 agents).
     figsize : (float, float)
         Inches.
 
@@ -118,15 +122,24 @@ def plot_trajectories(
     -------
     matplotlib.figure.Figure
     """
-    fig = _new_figure(figsize)
-    ax = fig.add_subplot()
     pos = result.positions
     n = result.n_agents
     colors = _colors(n)
     many = n > _MANY
+    sc = result.scenario
+    zoom = zoom and not many and n >= 2
+    fig = _new_figure(figsize)
+    if zoom:
+        gs = fig.add_gridspec(2, 2, width_ratios=[3.2, 1], height_ratios=[1, 1])
+        ax = fig.add_subplot(gs[:, 0])
+        legend_ax = fig.add_subplot(gs[0, 1])
+        legend_ax.axis("off")
+        _draw_zoom(fig.add_subplot(gs[1, 1]), result, colors)
+    else:
+        ax = fig.add_subplot()
+        legend_ax = None
     _draw_obstacles(ax, result)
 
-    sc = result.scenario
     if sc.is_formation:
         rows = [] if snapshots == 0 else snapshot_rows(result, snapshots)
         for j, r in enumerate(rows):
@@ -166,8 +179,41 @@ def plot_trajectories(
     ax.set_ylabel("y (m)")
     ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
     ax.set_title(title or f"{sc.name}: trajectories ({ca})")
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    if legend_ax is not None:
+        handles, labels = ax.get_legend_handles_labels()
+        legend_ax.legend(handles, labels, loc="center", fontsize=8, frameon=False)
+    else:
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
     return fig
+
+
+def _draw_zoom(ax: Any, result: SimulationResult, colors: list[Any]) -> None:
+    """The closest approach of the run, discs to scale, with the paths around it."""
+    from .metrics import pair_clearance
+
+    pos = result.positions
+    mins, pairs, _ = pair_clearance(pos, result.radius)
+    r = int(np.argmin(mins))
+    i, j = pairs[r]
+    centre = 0.5 * (pos[r, i] + pos[r, j])
+    half = max(4.0 * float(result.radius.max()), 0.6 * float(np.hypot(*(pos[r, i] - pos[r, j]))))
+    half += 2.0 * float(result.radius.max())
+    window = max(1, int(round(2.0 * half / max(float(np.abs(result.velocities[r]).max()), 1e-3)
+                              / result.dt / max(int(result.step[1] - result.step[0]), 1)))) \
+        if result.time.size > 1 else 1
+    a, b = max(0, r - window), min(pos.shape[0], r + window + 1)
+    for k in range(result.n_agents):
+        ax.plot(pos[a:b, k, 0], pos[a:b, k, 1], color=colors[k], lw=1.0)
+        ax.add_patch(Circle(pos[r, k], result.radius[k], fc=colors[k], ec="k", lw=0.5,
+                            alpha=0.85, zorder=3))  # fmt: skip
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal")
+    ax.grid(True, lw=0.4, alpha=0.6)
+    ax.tick_params(labelsize=7)
+    ax.set_title(f"closest approach, t = {result.time[r]:g} s\nagents {i + 1} & {j + 1}, "
+                 f"clearance {mins[r]:.3g} m", fontsize=8)  # fmt: skip
+    ax.set_xlabel("discs drawn to scale", fontsize=7)
 
 
 def plot_errors(
