@@ -272,11 +272,27 @@ def test_complex_eigenvalue_bound_against_a_scan():
         assert dt_bound(lam, K1, K2) >= dt_max
 
 
-def test_no_spanning_tree_has_no_stable_step():
-    t = Topology(3, [(1, 2)], [1, 0, 0])
-    assert max_stable_dt(t, K1, K2) == 0.0
-    assert max_stable_dt(t, K1, K2, scheme="explicit") == 0.0
-    assert spectral_radius(t, K1, K2, 0.01) >= 1.0 - 1e-12
+@pytest.mark.parametrize("topology", [
+    Topology(3, [(1, 2)], [1, 0, 0]),
+    # regression: the unreachable block's zero eigenvalue came back as +2.4e-16 and the bound
+    # as 0.196 s
+    Topology(5, [(1, 2), (3, 4), (4, 5), (3, 5)], [1, 0, 0, 0, 0], weights=[1, 0.3, 0.7, 1.1]),
+    # ... and as -1.5e-16 with a decay rate of -1.5e-8
+    Topology(5, [(1, 2), (3, 4), (4, 5), (5, 3)], [1, 0, 0, 0, 0], weights=[1, 0.3, 0.7, 1.1],
+             directed=True),
+])
+def test_no_spanning_tree_has_no_stable_step(topology):
+    assert not topology.has_spanning_tree()
+    assert max_stable_dt(topology, K1, K2) == 0.0
+    assert max_stable_dt(topology, K1, K2, scheme="explicit") == 0.0
+    assert spectral_radius(topology, K1, K2, 0.01) >= 1.0 - 1e-12
+    assert decay_rate(topology, K1, K2) == 0.0
+    assert not is_hurwitz(topology, K1, K2)
+
+
+@given(random_graphs(), gains, gains)
+def test_dt_bound_is_zero_iff_not_hurwitz(t, k1, k2):
+    assert (max_stable_dt(t, k1, k2) > 0) == is_hurwitz(t, k1, k2)
 
 
 # --------------------------------------------------------------------------- the report

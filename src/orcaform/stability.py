@@ -145,12 +145,17 @@ def discrete_matrix(
 def lb_eigenvalues(G: GraphLike) -> np.ndarray:
     """Eigenvalues of ``L + B`` (N,), complex, sorted by real part then imaginary part.
 
-    Dense; meant for N up to a few thousand."""
+    Dense; meant for N up to a few thousand.  Eigenvalues within ``1e-10 |G|_inf`` of zero
+    are returned as exactly 0: a dense solver cannot resolve them, and the zero eigenvalue
+    that exists iff there is no spanning tree (Lemma 1) would otherwise come back as
+    ``+-1e-16`` noise and make the ``dt`` bound and the decay rate look positive."""
     g = _lb(G)
     if _is_symmetric(g):
         lam = sla.eigvalsh(g.toarray()).astype(np.complex128)
     else:
         lam = sla.eigvals(g.toarray())
+    scale = max(1.0, float(abs(g).sum(axis=1).max())) if g.shape[0] else 1.0
+    lam[np.abs(lam) <= 1e-10 * scale] = 0.0
     return lam[np.lexsort((lam.imag, lam.real))]
 
 
