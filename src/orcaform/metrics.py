@@ -198,6 +198,11 @@ def obstacle_clearance(
     return out
 
 
+def _t(x: float) -> float:
+    """A reported time: ``k * dt`` rounded to 1e-9 s (2.55, not 2.5500000000000003)."""
+    return round(float(x), 9)
+
+
 def _json_float(x: float) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
@@ -258,7 +263,7 @@ def compute_metrics(
         "n_agents": n,
         "n_steps": int(result.step[-1]),
         "dt": sc.dt,
-        "duration": float(time[-1]),
+        "duration": _t(time[-1]),
         "recorded_rows": T,
         "collision_avoidance": bool(result.collision_avoidance),
         "seed": sc.seed,
@@ -268,11 +273,11 @@ def compute_metrics(
     mins, pairs, counts = pair_clearance(pos, result.radius)
     k = int(np.argmin(mins)) if n >= 2 else 0
     out["min_clearance"] = _json_float(mins[k]) if n >= 2 else None
-    out["min_clearance_time"] = float(time[k]) if n >= 2 else None
+    out["min_clearance_time"] = _t(time[k]) if n >= 2 else None
     out["min_clearance_pair"] = [int(pairs[k, 0]) + 1, int(pairs[k, 1]) + 1] if n >= 2 else None
     out["collisions"] = int(counts.sum())
     hit = np.flatnonzero(counts > 0)
-    out["first_collision_time"] = float(time[hit[0]]) if hit.size else None
+    out["first_collision_time"] = _t(time[hit[0]]) if hit.size else None
     out["collision_rows"] = int(hit.size)
 
     # ---- safety against obstacles
@@ -280,7 +285,7 @@ def compute_metrics(
         oc = obstacle_clearance(pos, result.radius, list(sc.obstacles))
         t_o, i_o = np.unravel_index(int(np.argmin(oc)), oc.shape)
         out["min_obstacle_clearance"] = _json_float(oc[t_o, i_o])
-        out["min_obstacle_clearance_time"] = float(time[t_o])
+        out["min_obstacle_clearance_time"] = _t(time[t_o])
         out["min_obstacle_clearance_agent"] = int(i_o) + 1
         out["obstacle_collisions"] = int((oc < 0).sum())
     else:
@@ -301,8 +306,8 @@ def compute_metrics(
         settle = None if s_idx is None else round(float(time[a + s_idx] - time[a]), 9)
         phases.append(
             {
-                "start": float(time[a]),
-                "end": float(time[b - 1]),
+                "start": _t(time[a]),
+                "end": _t(time[b - 1]),
                 "error_max_end": float(seg[-1].max()),
                 "error_rms_end": float(np.sqrt(np.mean(seg[-1] ** 2))),
                 "error_peak": float(seg.max()),
@@ -339,14 +344,14 @@ def compute_metrics(
     for i in range(n):
         for a, b in _runs(stuck[:, i]):
             if time[b] - time[a] > dl_time:
-                episodes.append({"agent": i + 1, "start": float(time[a]), "end": float(time[b])})
+                episodes.append({"agent": i + 1, "start": _t(time[a]), "end": _t(time[b])})
     episodes.sort(key=lambda e: (e["start"], e["agent"]))
     out["deadlock"] = bool(episodes)
     out["deadlock_agents"] = sorted({e["agent"] for e in episodes})
     out["deadlock_first_time"] = episodes[0]["start"] if episodes else None
     # stuck until the end of the run (a jam that later dissolves is still reported above)
     out["deadlock_unresolved_agents"] = sorted(
-        {e["agent"] for e in episodes if e["end"] == float(time[-1])}
+        {e["agent"] for e in episodes if e["end"] == _t(time[-1])}
     )
     out["deadlock_episodes"] = episodes[:_MAX_EPISODES]
     out["deadlock_criteria"] = {
