@@ -159,7 +159,7 @@ def test_shipped_sweeps_validate_against_their_base():
         spec = load_sweep(name)
         assert spec.n_runs == spec.runs * spec.n_points >= 100
     spec = load_sweep("paper-1-horizons")
-    assert spec.grid == {"agents.time_horizon": [1.0, 2.0, 5.0, 10.0]} and spec.runs == 200
+    assert spec.grid == {"agents.time_horizon": [0.5, 1.0, 2.0, 5.0]} and spec.runs == 200
 
 
 BAD = [
@@ -354,14 +354,18 @@ def test_plan_is_identical_in_another_process(tmp_path):
 
 def test_flatten_metrics():
     flat = flatten_metrics({
-        "a": {"b": np.float64(1.5), "c": [1, 2]},
-        "long": list(range(40)),
-        "episodes": [{"agent": 1}],
+        "a": {"b": np.float64(1.5), "c": [1, 2.5], "empty": {}},
+        "long": [0.5] * 40,
+        "ids": [2, 4],
         "none": [],
+        "episodes": [{"agent": 1}],
         "arr": np.array([0.5, 1.5]),
+        "phases": [None, 3.0],
     })
-    assert flat == {"a.b": 1.5, "a.c.0": 1, "a.c.1": 2, "long": json.dumps(list(range(40))),
-                    "episodes": '[{"agent": 1}]', "none": None, "arr.0": 0.5, "arr.1": 1.5}
+    assert flat == {"a.b": 1.5, "a.c.0": 1, "a.c.1": 2.5, "a.empty": None,
+                    "long": json.dumps([0.5] * 40), "ids": "[2, 4]", "none": "[]",
+                    "episodes": '[{"agent": 1}]', "arr.0": 0.5, "arr.1": 1.5,
+                    "phases.0": None, "phases.1": 3.0}
     assert type(flat["a.b"]) is float
 
 

@@ -23,6 +23,7 @@ completion.  See ``docs/sweeps.md`` for the file format and the design decisions
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import io
 import itertools
@@ -30,7 +31,9 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
 import tomllib
 import traceback
@@ -812,12 +815,14 @@ def plan_sweep(spec: SweepSpec, *, limit: int | None = None) -> list[RunCase]:
 def flatten_metrics(metrics: Mapping[str, Any], *, max_list: int = 32) -> dict[str, Any]:
     """Flatten nested metrics to dotted scalar columns.
 
-    Dicts nest with ``.``; a list of at most ``max_list`` scalars becomes ``key.0``, ``key.1``,
-    ...; any other list (longer, or holding dicts or lists) is stored as one JSON string; an
-    empty list or dict is ``None``; numpy scalars become Python scalars.
+    Dicts nest with ``.``.  A list of at most ``max_list`` real numbers (floats or ``None``,
+    e.g. one settle time per formation phase) becomes columns ``key.0``, ``key.1``, ...; any
+    other list -- integers such as agent ids, strings, dicts, long or empty lists -- is one
+    column holding JSON text, so a ragged list never spreads over a varying set of columns.
+    An empty dict is ``None``; numpy scalars become Python scalars.
 
-    >>> flatten_metrics({"a": {"b": 1, "c": [2.0, None]}, "d": [{"e": 1}], "f": []})
-    {'a.b': 1, 'a.c.0': 2.0, 'a.c.1': None, 'd': '[{"e": 1}]', 'f': None}
+    >>> flatten_metrics({"a": {"b": 1, "c": [2.0, None]}, "ids": [2, 4], "d": [{"e": 1}]})
+    {'a.b': 1, 'a.c.0': 2.0, 'a.c.1': None, 'ids': '[2, 4]', 'd': '[{"e": 1}]'}
     """
     out: dict[str, Any] = {}
 
@@ -833,11 +838,9 @@ def flatten_metrics(metrics: Mapping[str, Any], *, max_list: int = 32) -> dict[s
                 walk(f"{prefix}.{k}" if prefix else str(k), v)
         elif isinstance(value, list | tuple):
             items = [v.item() if isinstance(v, np.generic) else v for v in value]
-            if not items:
-                out[prefix] = None
-            elif len(items) <= max_list and not any(
-                isinstance(v, Mapping | list | tuple | np.ndarray) for v in items
-            ):
+            numeric = all(v is None or _is_number(v) for v in items)
+            real = any(v is None or isinstance(v, float) for v in items)
+            if items and len(items) <= max_list and numeric and real:
                 for i, v in enumerate(items):
                     out[f"{prefix}.{i}"] = v
             else:
@@ -1080,6 +1083,32 @@ def read_results(out_dir: str | os.PathLike[str]):
 # ----------------------------------------------------------------------------------------------
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@dataclass(frozen=True)
+class _WorkerSetup:
+    """Prepares a Dask worker process once: ignore SIGINT (the client stops the workers) and
+    warm up (imports and numba kernels), so no run pays for either."""
+
+    warm_up: WarmUp | None
+
+    def __call__(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if self.warm_up is not None:
+            self.warm_up()
+
+
 class _SerialEngine:
     """Runs cases one by one in this process (``workers=0``): for debugging and profiling."""
 
@@ -1142,22 +1171,26 @@ class _DaskEngine:
             if self.scheduler:
                 self.client = Client(self.scheduler, timeout=self.timeout)
             else:
-                self.cluster = LocalCluster(
-                    n_workers=self.workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    silence_logs=logging.CRITICAL,
-                    # parallelism comes from the workers; one numba thread each avoids
-                    # oversubscribing the cores
-                    env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
-                )
-                self.client = Client(self.cluster, timeout=self.timeout)
-            if self.warm_up is not None:
-                if self.cluster is not None:
+                if self.warm_up is not None:
                     # fills numba's on-disk cache once, so the workers load instead of compile
                     self.warm_up()
-                self.client.run(self.warm_up)
+                # Ctrl-C in a terminal reaches the whole process group; the workers ignore it
+                # (the disposition is inherited by the spawned processes) and this process
+                # shuts them down, instead of every worker printing a traceback.
+                with _sigint_ignored():
+                    self.cluster = LocalCluster(
+                        n_workers=self.workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                        silence_logs=logging.CRITICAL,
+                        # parallelism comes from the workers; one numba thread each avoids
+                        # oversubscribing the cores
+                        env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
+                    )
+                self.client = Client(self.cluster, timeout=self.timeout)
+            # runs now on every worker, and on any worker that joins later (a restarted one)
+            self.client.register_worker_callbacks(setup=_WorkerSetup(self.warm_up))
         except BaseException:
             self.__exit__(None, None, None)
             raise
