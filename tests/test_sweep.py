@@ -427,6 +427,22 @@ def test_dask_two_workers_equals_serial(reference, tmp_path, log_dir):
     pd.testing.assert_frame_equal(again.table, outcome.table)
 
 
+def test_existing_cluster_by_address(reference, tmp_path, log_dir):
+    import logging
+
+    from distributed import LocalCluster
+
+    spec, ref = reference
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=logging.CRITICAL) as cluster:
+        outcome = run_sweep(spec, tmp_path / "out", scheduler=cluster.scheduler_address,
+                            runner=fake_runner, warm_up=fake_warm_up, plots=False)
+        assert len(cluster.workers) == 1  # left running for its owner
+    pd.testing.assert_frame_equal(stable(outcome.table), stable(ref.table))
+    assert len(pids(log_dir, "warm")) == 1 and set(pids(log_dir, "run")) == set(
+        pids(log_dir, "warm"))
+
+
 def test_sigint_then_resume_gives_the_uninterrupted_table(reference, tmp_path, log_dir):
     spec, ref = reference
     out = tmp_path / "out"

@@ -1101,9 +1101,10 @@ class _WorkerSetup:
     warm up (imports and numba kernels), so no run pays for either."""
 
     warm_up: WarmUp | None
+    ignore_sigint: bool = True
 
     def __call__(self) -> None:
-        if threading.current_thread() is threading.main_thread():
+        if self.ignore_sigint and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         if self.warm_up is not None:
             self.warm_up()
@@ -1189,8 +1190,13 @@ class _DaskEngine:
                         env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
                     )
                 self.client = Client(self.cluster, timeout=self.timeout)
-            # runs now on every worker, and on any worker that joins later (a restarted one)
-            self.client.register_worker_callbacks(setup=_WorkerSetup(self.warm_up))
+            if self.cluster is not None:
+                # runs now on every worker, and on any worker that joins later (a restarted one)
+                self.client.register_worker_callbacks(setup=_WorkerSetup(self.warm_up, True))
+            elif self.warm_up is not None:
+                # someone else's cluster: warm its current workers, leave their signals alone
+                # and register nothing that outlives this sweep
+                self.client.run(_WorkerSetup(self.warm_up, False))
         except BaseException:
             self.__exit__(None, None, None)
             raise
