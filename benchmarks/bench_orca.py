@@ -62,7 +62,14 @@ def pref_velocities(pos, goal, max_speed):
     return d * scale[:, None]
 
 
-def run_pyrvo(pos0, goal, p, steps):
+def run_interleaved(pos0, goal, p, steps, threads):
+    """Step pyrvo and orcaform side by side, each on its own trajectory.
+
+    Every step is timed for pyrvo's ``do_step`` and for ``compute_velocities`` once per thread
+    count in ``threads`` (the results are identical, so one orcaform trajectory serves all);
+    interleaving keeps a changing machine load from favouring either side.  Returns the total
+    seconds ``(pyrvo, {threads: orcaform})`` and orcaform's final ``(positions, velocities)``.
+    """
     import pyrvo
 
     sim = pyrvo.RVOSimulator(p["time_step"], p["neighbor_dist"], p["max_neighbors"],
@@ -71,30 +78,31 @@ def run_pyrvo(pos0, goal, p, steps):
     for x, y in pos0:
         sim.add_agent((float(x), float(y)))
     n = len(pos0)
-    total = 0.0
-    for _ in range(steps):
-        pos = np.array([sim.get_agent_position(i).to_tuple() for i in range(n)])
-        pref = pref_velocities(pos, goal, p["max_speed"])
-        for i in range(n):
-            sim.set_agent_pref_velocity(i, (float(pref[i, 0]), float(pref[i, 1])))
-        t0 = time.perf_counter()
-        sim.do_step()
-        total += time.perf_counter() - t0
-    return total
-
-
-def run_orcaform(pos0, goal, p, steps):
+    t_rvo = 0.0
+    t_ours = {thr: 0.0 for thr in threads}
     pos = pos0.copy()
     vel = np.zeros_like(pos)
-    params = {k: v for k, v in p.items()}
-    total = 0.0
     for _ in range(steps):
-        pref = pref_velocities(pos, goal, p["max_speed"])
+        rvo_pos = np.array([sim.get_agent_position(i).to_tuple() for i in range(n)])
+        rvo_pref = pref_velocities(rvo_pos, goal, p["max_speed"])
+        for i in range(n):
+            sim.set_agent_pref_velocity(i, (float(rvo_pref[i, 0]), float(rvo_pref[i, 1])))
         t0 = time.perf_counter()
-        vel = compute_velocities(pos, vel, pref, **params)
-        total += time.perf_counter() - t0
+        sim.do_step()
+        t_rvo += time.perf_counter() - t0
+
+        pref = pref_velocities(pos, goal, p["max_speed"])
+        new = None
+        for thr in threads:
+            numba.set_num_threads(thr)
+            t0 = time.perf_counter()
+            out = compute_velocities(pos, vel, pref, **p)
+            t_ours[thr] += time.perf_counter() - t0
+            assert new is None or np.array_equal(new, out)
+            new = out
+        vel = new
         pos = pos + vel * p["time_step"]
-    return total, (pos, vel)
+    return t_rvo, t_ours, (pos, vel)
 
 
 def breakdown(pos, vel, goal, p, repeats):
@@ -157,28 +165,24 @@ def main(argv=None) -> int:
 
     # Compile in this process before timing.
     pos, goal, p = make_scene("crowd", 64)
-    run_orcaform(pos, goal, p, 1)
+    compute_velocities(pos, pos * 0.0, -pos, **p)
 
+    threads = sorted({1, max_threads})
     print()
-    print("| scene | n | steps | pyrvo Mag-st/s | orcaform 1 thr | ratio | orcaform 2 thr | ratio |")
+    print("| scene | n | steps | pyrvo M agent-steps/s | orcaform 1 thread | ratio | "
+          f"orcaform {max_threads} threads | ratio |")
     print("|---|---|---|---|---|---|---|---|")
     details = []
     for kind in ("circle", "crowd"):
         for n in sizes:
-            steps = max(3, int((2e5 if args.quick else 1e6) // n))
-            steps = min(steps, 100)
+            steps = min(100, max(3, int((2e5 if args.quick else 1e6) // n)))
             pos0, goal, p = make_scene(kind, n)
-            t_rvo = run_pyrvo(pos0, goal, p, steps)
-            rates = []
-            state = None
-            for thr in (1, max_threads):
-                numba.set_num_threads(thr)
-                t_ours, state = run_orcaform(pos0, goal, p, steps)
-                rates.append(n * steps / t_ours)
-            numba.set_num_threads(max_threads)
+            t_rvo, t_ours, state = run_interleaved(pos0, goal, p, steps, threads)
             r_rvo = n * steps / t_rvo
-            print(f"| {kind} | {n} | {steps} | {r_rvo / 1e6:.3f} | {rates[0] / 1e6:.3f} | "
-                  f"{rates[0] / r_rvo:.2f}x | {rates[1] / 1e6:.3f} | {rates[1] / r_rvo:.2f}x |")
+            r1 = n * steps / t_ours[1]
+            r2 = n * steps / t_ours[max_threads]
+            print(f"| {kind} | {n} | {steps} | {r_rvo / 1e6:.3f} | {r1 / 1e6:.3f} | "
+                  f"{r1 / r_rvo:.2f}x | {r2 / 1e6:.3f} | {r2 / r_rvo:.2f}x |", flush=True)
             numba.set_num_threads(1)
             details.append((kind, n, breakdown(state[0], state[1], goal, p, 3 if n > 1e4 else 7)))
             numba.set_num_threads(max_threads)

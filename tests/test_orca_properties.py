@@ -15,7 +15,12 @@ from naive import (
     violated_by,
 )
 from orcaform.orca import Obstacles, compute_velocities
-from orcaform.orca.neighbors import build_grid, choose_cell_size, query_agent_neighbors
+from orcaform.orca.neighbors import (
+    build_grid,
+    choose_cell_size,
+    query_agent_neighbors,
+    query_neighbors_range,
+)
 
 POLYGON_SETS = {
     "none": [],
@@ -182,15 +187,20 @@ def _all_neighbors(pos, nd, kmax, h):
     order = grid[0]
     slot_of = np.empty(len(pos), dtype=np.int64)
     slot_of[order] = np.arange(len(pos))
-    k_buf = max(int(kmax.max(initial=0)), 1)
     result = []
     for i in range(len(pos)):
-        slots = np.empty(k_buf, dtype=np.int64)
-        dsq = np.empty(k_buf)
-        c = query_agent_neighbors(slot_of[i], nd[i] * nd[i], int(min(kmax[i], len(pos) - 1)),
-                                  *grid, slots, dsq)
-        assert np.all(np.diff(dsq[:c]) >= 0.0)
-        result.append([int(order[s]) for s in slots[:c]])
+        ids, dsq = query_agent_neighbors(slot_of[i], nd[i] * nd[i],
+                                         int(min(kmax[i], len(pos) - 1)), grid)
+        assert np.all(np.diff(dsq) >= 0.0)
+        result.append([int(j) for j in ids])
+    # The chunked kernel the driver uses gives the same lists for every slot at once.
+    k_cap = max(int(kmax.max(initial=0)), 1)
+    slots = np.empty((len(pos), k_cap), dtype=np.int64)
+    dsq = np.empty((len(pos), k_cap))
+    counts = np.empty(len(pos), dtype=np.int64)
+    query_neighbors_range(0, len(pos), nd, kmax, k_cap, *grid, slots, dsq, counts)
+    for s in range(len(pos)):
+        assert [int(order[t]) for t in slots[s, :counts[s]]] == result[order[s]]
     return result
 
 

@@ -24,7 +24,7 @@ from ..config import PARALLEL_FLAGS
 from ..errors import InputError
 from .lines import agent_orca_line
 from .lp import linear_program2, linear_program3
-from .neighbors import build_grid, choose_cell_size, query_agent_neighbors
+from .neighbors import build_grid, choose_cell_size, query_neighbors_range
 from .obstacle_lines import obstacle_orca_lines
 from .obstacles import Obstacles
 
@@ -79,21 +79,24 @@ def _orca_driver(
     inv_time_step = 1.0 / time_step
 
     for c in prange(n_chunks):
-        nbr_slot = np.empty(k_buf, dtype=np.int64)
-        nbr_dsq = np.empty(k_buf)
+        s0 = c * _CHUNK
+        s1 = min(n, s0 + _CHUNK)
+        nbr_slot = np.empty((_CHUNK, k_buf), dtype=np.int64)
+        nbr_dsq = np.empty((_CHUNK, k_buf))
+        nbr_count = np.empty(_CHUNK, dtype=np.int64)
         lines = np.empty((m + k_buf, 4))
         proj_lines = np.empty((m + k_buf, 4))
         ob_dist = np.empty(max(m, 1))
         ob_id = np.empty(max(m, 1), dtype=np.int64)
         ob_stack = np.empty(m + 1, dtype=np.int64)
-        stop = min(n, (c + 1) * _CHUNK)
-        for s in range(c * _CHUNK, stop):
+        query_neighbors_range(
+            s0, s1, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
+            bucket_start, params, iparams, nbr_slot, nbr_dsq, nbr_count,
+        )
+        for s in range(s0, s1):
+            row = s - s0
             i = order[s]
-            nd = neighbor_dist[i]
-            n_nbrs = query_agent_neighbors(
-                s, nd * nd, min(max_neighbors[i], k_cap), order, sx, sy, scx, scy,
-                bucket_start, params, iparams, nbr_slot, nbr_dsq,
-            )
+            n_nbrs = nbr_count[row]
             if stage == 1:
                 out[i, 0] = n_nbrs
                 out[i, 1] = 0.0
@@ -116,11 +119,16 @@ def _orca_driver(
             n_lines = n_obst
             inv_tau = 1.0 / time_horizon[i]
             for k in range(n_nbrs):
-                t = nbr_slot[k]
-                if agent_orca_line(
+                t = nbr_slot[row, k]
+                ok, lpx, lpy, ldx, ldy = agent_orca_line(
                     px, py, vx, vy, rad, sx[t], sy[t], svx[t], svy[t], srad[t],
-                    inv_tau, inv_time_step, lines, n_lines,
-                ):
+                    inv_tau, inv_time_step,
+                )
+                if ok:
+                    lines[n_lines, 0] = lpx
+                    lines[n_lines, 1] = lpy
+                    lines[n_lines, 2] = ldx
+                    lines[n_lines, 3] = ldy
                     n_lines += 1
             if stage == 2:
                 out[i, 0] = n_lines

@@ -18,9 +18,8 @@ __all__ = ["agent_orca_line"]
 @njit(**KERNEL_FLAGS)
 def agent_orca_line(
     px, py, vx, vy, radius, ox, oy, ovx, ovy, other_radius, inv_time_horizon, inv_time_step,
-    lines, k,
 ):
-    """Write the ORCA line of agent A (self) induced by agent B (other) into ``lines[k]``.
+    """The ORCA line of agent A (self) induced by agent B (other).
 
     Follows RVO2's ``Agent::computeNewVelocity`` (agent part): relative position
     ``p = B - A``, relative velocity ``v = v_A - v_B``, combined radius ``r``.  Without overlap
@@ -36,17 +35,17 @@ def agent_orca_line(
         The same for B.
     inv_time_horizon, inv_time_step : float
         ``1 / time_horizon`` and ``1 / time_step`` (1/s).
-    lines : (L, 4) float64
-        Output table.
-    k : int
-        Row to write.
 
     Returns
     -------
-    bool
-        False when no line was written: the agents coincide *and* move identically, so
-        ``w = 0`` has no direction.  (RVO2 produces a NaN line there, which its comparisons
-        then ignore everywhere; leaving the line out is the same answer, finite.)
+    ok : bool
+        False when there is no line: the agents coincide *and* move identically, so ``w = 0``
+        has no direction.  (RVO2 produces a NaN line there, which its comparisons then ignore
+        everywhere; leaving the line out is the same answer, finite.)
+    point_x, point_y, dir_x, dir_y : float
+        The line (the allowed side is to the left of the direction); zeros when not ``ok``.
+        Returned as scalars, not written into an array, so that calling this once per
+        neighbour costs no array reference counting.
     """
     rpx = ox - px
     rpy = oy - py
@@ -94,7 +93,7 @@ def agent_orca_line(
         wy = rvy - inv_time_step * rpy
         w_length = math.sqrt(wx * wx + wy * wy)
         if w_length == 0.0:
-            return False
+            return False, 0.0, 0.0, 0.0, 0.0
         inv_w = 1.0 / w_length
         unit_wx = wx * inv_w
         unit_wy = wy * inv_w
@@ -104,8 +103,4 @@ def agent_orca_line(
         ux = scale * unit_wx
         uy = scale * unit_wy
 
-    lines[k, 0] = vx + 0.5 * ux
-    lines[k, 1] = vy + 0.5 * uy
-    lines[k, 2] = dir_x
-    lines[k, 3] = dir_y
-    return True
+    return True, vx + 0.5 * ux, vy + 0.5 * uy, dir_x, dir_y

@@ -29,7 +29,9 @@ from numba import njit
 
 from ..config import KERNEL_FLAGS
 
-__all__ = ["Grid", "build_grid", "choose_cell_size", "query_agent_neighbors"]
+__all__ = [
+    "Grid", "build_grid", "choose_cell_size", "query_agent_neighbors", "query_neighbors_range",
+]
 
 # Odd 64-bit constants of the cell hash (a splitmix64-style finaliser): neighbouring cells
 # must land in unrelated buckets, or a regular crowd piles many cells into a few buckets.
@@ -37,6 +39,8 @@ _HASH_X = np.uint64(0x9E3779B97F4A7C15)
 _HASH_M = np.uint64(0xBF58476D1CE4E5B9)
 # Above this many cells per agent the bounding-box grid is replaced by a hash table.
 _DENSE_CELLS_PER_AGENT = 4
+# choose_cell_size looks at about this many agents.
+_SAMPLE = 8192
 # Relative slack in the cell-rectangle bounds: a point's cell comes from a rounded division,
 # so it may sit a few ulps outside its nominal rectangle.  Never prune on that margin.
 _SLACK = 1e-6
@@ -60,27 +64,36 @@ def _hash_bucket(cx, cy, mask):
 
 
 @njit(**KERNEL_FLAGS)
-def _occupancy(positions, x0, y0, inv_h, counts):
-    """Mean, over agents, of how many agents share its (hashed) cell; ``counts`` is scratch."""
+def _occupancy(positions, stride, x0, y0, inv_h, counts):
+    """Estimated mean, over agents, of how many agents share its cell (itself included).
+
+    Only every ``stride``-th agent is counted (a fraction ``p = 1 / stride``); for a sample,
+    ``E[sum c_s^2] / m = p * q + 1 - p``, which is inverted here.  ``counts`` is scratch of
+    a power-of-two size; hash collisions only make the estimate a little high.
+    """
     n = positions.shape[0]
     mask = counts.shape[0] - 1
     counts[:] = 0
-    for i in range(n):
+    total = 0.0
+    m = 0
+    for i in range(0, n, stride):
         cx = np.int64(math.floor((positions[i, 0] - x0) * inv_h))
         cy = np.int64(math.floor((positions[i, 1] - y0) * inv_h))
-        counts[_hash_bucket(cx, cy, mask)] += 1
-    total = 0.0
-    for b in range(counts.shape[0]):
-        c = counts[b]
-        total += c * c
-    return total / n
+        b = _hash_bucket(cx, cy, mask)
+        total += 2 * counts[b] + 1
+        counts[b] += 1
+        m += 1
+    q_sample = total / m
+    p = m / n
+    return (q_sample - 1.0 + p) / p
 
 
 @njit(**KERNEL_FLAGS)
 def choose_cell_size(positions, neighbor_dist, max_neighbors):
     """Pick the grid cell size (m) for :func:`build_grid`.
 
-    Starts from the median neighbour distance of the agents that search at all and shrinks it
+    Starts from the median neighbour distance of the agents that search at all (over a
+    deterministic sample of about 8192 agents for large crowds) and shrinks it
     while the crowd is so dense that the ``max_neighbors`` nearest agents lie well inside it
     (then the search radius shrinks and smaller cells mean fewer candidates to scan).  The cell
     is kept at least 1/16 of that median so that an agent with few neighbours never walks
@@ -107,13 +120,24 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
             k_sum += min(max_neighbors[i], n - 1)
     if searching == 0 or n < 2:
         return 0.0
-    nd = np.empty(searching)
+    # The median neighbour distance of (a deterministic sample of) the searching agents.
+    stride = max(1, n // _SAMPLE)
+    nd = np.empty(n // stride + 1)
     j = 0
-    for i in range(n):
+    nd_lo = np.inf
+    nd_hi = 0.0
+    for i in range(0, n, stride):
         if max_neighbors[i] > 0 and neighbor_dist[i] > 0.0:
             nd[j] = neighbor_dist[i]
+            nd_lo = min(nd_lo, nd[j])
+            nd_hi = max(nd_hi, nd[j])
             j += 1
-    h = np.median(nd)
+    if j == 0:
+        h = neighbor_dist.max()
+    elif nd_lo == nd_hi:
+        h = nd_lo
+    else:
+        h = np.median(nd[:j])
     k_mean = k_sum / searching
 
     x0 = positions[0, 0]
@@ -135,11 +159,11 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
         h = 1.0
         floor_h = min_h
 
-    counts = np.empty(_bucket_count(n), dtype=np.int64)
+    counts = np.empty(_bucket_count(n // stride + 1), dtype=np.int64)
     for _ in range(4):
         if h <= floor_h:
             break
-        q = _occupancy(positions, x0, y0, 1.0 / h, counts)
+        q = _occupancy(positions, stride, x0, y0, 1.0 / h, counts)
         # About pi*q agents lie within distance h of an agent in a 2-D crowd.
         expected = math.pi * q
         if expected <= 2.0 * k_mean + 2.0:
@@ -238,35 +262,36 @@ def build_grid(positions, h):
 
 
 @njit(**KERNEL_FLAGS)
-def query_agent_neighbors(
-    s, range_sq, max_nbrs, order, sx, sy, scx, scy, bucket_start, params, iparams,
-    nbr_slot, nbr_dsq,
+def query_neighbors_range(
+    s0, s1, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy, bucket_start,
+    params, iparams, nbr_slot, nbr_dsq, counts,
 ):
-    """Find the neighbours of the agent in sorted slot ``s``.
+    """Find the neighbours of the agents in sorted slots ``s0 <= s < s1``.
+
+    One call serves a whole chunk of agents: a numba call that passes arrays costs reference
+    count updates, too much to pay once per agent.
 
     Parameters
     ----------
-    s : int
-        Sorted slot of the querying agent (its id is ``order[s]``).
-    range_sq : float
-        ``neighbor_dist**2`` of the querying agent (m^2); only squared distances strictly
-        below it count.
-    max_nbrs : int
-        At most this many neighbours (``max_neighbors``).
+    s0, s1 : int
+        Range of sorted slots (the agent in slot ``s`` has id ``order[s]``).
+    neighbor_dist : (n,) float64
+        Neighbour distance of each agent id (m); only squared distances strictly below its
+        square count.
+    max_neighbors : (n,) int64
+        At most this many neighbours per agent id.
+    k_cap : int
+        Cap on ``max_neighbors`` (the width of the output rows).
     order, sx, sy, scx, scy, bucket_start, params, iparams
         The grid from :func:`build_grid`.
-    nbr_slot : (>= max_nbrs,) int64
-        Output: sorted slots of the neighbours, nearest first (ties by agent id).
-    nbr_dsq : (>= max_nbrs,) float64
+    nbr_slot : (>= s1 - s0, >= k_cap) int64
+        Output: row ``s - s0`` holds the sorted slots of the neighbours of slot ``s``, nearest
+        first (ties by agent id).
+    nbr_dsq : (>= s1 - s0, >= k_cap) float64
         Output: their squared distances (m^2).
-
-    Returns
-    -------
-    int
-        The number of neighbours found.
+    counts : (>= s1 - s0,) int64
+        Output: the number of neighbours of each slot.
     """
-    if max_nbrs <= 0 or not range_sq > 0.0:
-        return 0
     x0 = params[0]
     y0 = params[1]
     h = params[2]
@@ -275,83 +300,126 @@ def query_agent_neighbors(
     hashed = iparams[2] != 0
     mask = _bucket_count(sx.shape[0]) - 1 if hashed else 0
     slack = _SLACK * h
+    for s in range(s0, s1):
+        row = s - s0
+        i = order[s]
+        range_sq = neighbor_dist[i] * neighbor_dist[i]
+        max_nbrs = min(max_neighbors[i], k_cap)
+        counts[row] = 0
+        if max_nbrs <= 0 or not range_sq > 0.0:
+            continue
+        qx = sx[s]
+        qy = sy[s]
+        cx = scx[s]
+        cy = scy[s]
+        # Distance from the agent to the border of its own cell: ring r >= 1 is at least
+        # (r - 1) * h + edge away.
+        fx = qx - (x0 + cx * h)
+        fy = qy - (y0 + cy * h)
+        edge = min(min(fx, h - fx), min(fy, h - fy))
+        max_ring = max(max(cx, nx - 1 - cx), max(cy, ny - 1 - cy))
 
-    qx = sx[s]
-    qy = sy[s]
-    cx = scx[s]
-    cy = scy[s]
-    # Distance from the agent to the border of its own cell: ring r >= 1 is at least
-    # (r - 1) * h + edge away.
-    fx = qx - (x0 + cx * h)
-    fy = qy - (y0 + cy * h)
-    edge = min(min(fx, h - fx), min(fy, h - fy))
-    max_ring = max(max(cx, nx - 1 - cx), max(cy, ny - 1 - cy))
-
-    count = 0
-    # The current search radius (squared): the agent's own neighbour distance until the list
-    # is full, then the farthest entry.
-    cur_sq = range_sq
-    for r in range(max_ring + 1):
-        if r > 0:
-            bound = (r - 1) * h + edge - slack
-            if bound > 0.0 and bound * bound > cur_sq:
-                break
-        for ddy in range(-r, r + 1):
-            gy = cy + ddy
-            if gy < 0 or gy >= ny:
-                continue
-            # Vertical gap between the agent and this row of cells.
-            lo_y = y0 + gy * h
-            gap_y = max(max(lo_y - qy, qy - (lo_y + h)) - slack, 0.0)
-            gap_y_sq = gap_y * gap_y
-            if gap_y_sq > cur_sq:
-                continue
-            step = 1 if (ddy == -r or ddy == r) else 2 * r
-            for ddx in range(-r, r + 1, step):
-                gx = cx + ddx
-                if gx < 0 or gx >= nx:
+        count = 0
+        # The current search radius (squared): the agent's own neighbour distance until the
+        # list is full, then the farthest entry.
+        cur_sq = range_sq
+        for r in range(max_ring + 1):
+            if r > 0:
+                bound = (r - 1) * h + edge - slack
+                if bound > 0.0 and bound * bound > cur_sq:
+                    break
+            for ddy in range(-r, r + 1):
+                gy = cy + ddy
+                if gy < 0 or gy >= ny:
                     continue
-                lo_x = x0 + gx * h
-                gap_x = max(max(lo_x - qx, qx - (lo_x + h)) - slack, 0.0)
-                if gap_x * gap_x + gap_y_sq > cur_sq:
+                # Vertical gap between the agent and this row of cells.
+                lo_y = y0 + gy * h
+                gap_y = max(max(lo_y - qy, qy - (lo_y + h)) - slack, 0.0)
+                gap_y_sq = gap_y * gap_y
+                if gap_y_sq > cur_sq:
                     continue
-                if hashed:
-                    b = _hash_bucket(gx, gy, mask)
-                else:
-                    b = gy * nx + gx
-                for t in range(bucket_start[b], bucket_start[b + 1]):
-                    if t == s:
+                step = 1 if (ddy == -r or ddy == r) else 2 * r
+                for ddx in range(-r, r + 1, step):
+                    gx = cx + ddx
+                    if gx < 0 or gx >= nx:
                         continue
-                    if hashed and (scx[t] != gx or scy[t] != gy):
+                    lo_x = x0 + gx * h
+                    gap_x = max(max(lo_x - qx, qx - (lo_x + h)) - slack, 0.0)
+                    if gap_x * gap_x + gap_y_sq > cur_sq:
                         continue
-                    dx = qx - sx[t]
-                    dy = qy - sy[t]
-                    d = dx * dx + dy * dy
-                    if d > cur_sq:
-                        continue
-                    tid = order[t]
-                    if count < max_nbrs:
-                        if not d < range_sq:
-                            continue
-                        pos = count
-                        count += 1
+                    if hashed:
+                        b = _hash_bucket(gx, gy, mask)
                     else:
-                        last_d = nbr_dsq[max_nbrs - 1]
-                        if not (d < last_d
-                                or (d == last_d and tid < order[nbr_slot[max_nbrs - 1]])):
+                        b = gy * nx + gx
+                    for t in range(bucket_start[b], bucket_start[b + 1]):
+                        if t == s:
                             continue
-                        pos = max_nbrs - 1
-                    # Insertion sort by (squared distance, agent id).
-                    while pos > 0:
-                        pd = nbr_dsq[pos - 1]
-                        if d < pd or (d == pd and tid < order[nbr_slot[pos - 1]]):
-                            nbr_dsq[pos] = pd
-                            nbr_slot[pos] = nbr_slot[pos - 1]
-                            pos -= 1
+                        if hashed and (scx[t] != gx or scy[t] != gy):
+                            continue
+                        dx = qx - sx[t]
+                        dy = qy - sy[t]
+                        d = dx * dx + dy * dy
+                        if d > cur_sq:
+                            continue
+                        tid = order[t]
+                        if count < max_nbrs:
+                            if not d < range_sq:
+                                continue
+                            pos = count
+                            count += 1
                         else:
-                            break
-                    nbr_dsq[pos] = d
-                    nbr_slot[pos] = t
-                    if count == max_nbrs:
-                        cur_sq = nbr_dsq[max_nbrs - 1]
-    return count
+                            last_d = nbr_dsq[row, max_nbrs - 1]
+                            if not (d < last_d
+                                    or (d == last_d and tid < order[nbr_slot[row, max_nbrs - 1]])):
+                                continue
+                            pos = max_nbrs - 1
+                        # Insertion sort by (squared distance, agent id).
+                        while pos > 0:
+                            pd = nbr_dsq[row, pos - 1]
+                            if d < pd or (d == pd and tid < order[nbr_slot[row, pos - 1]]):
+                                nbr_dsq[row, pos] = pd
+                                nbr_slot[row, pos] = nbr_slot[row, pos - 1]
+                                pos -= 1
+                            else:
+                                break
+                        nbr_dsq[row, pos] = d
+                        nbr_slot[row, pos] = t
+                        if count == max_nbrs:
+                            cur_sq = nbr_dsq[row, max_nbrs - 1]
+        counts[row] = count
+
+
+def query_agent_neighbors(s, range_sq, max_nbrs, grid):
+    """Neighbours of the agent in sorted slot ``s`` (a Python convenience for tests).
+
+    Parameters
+    ----------
+    s : int
+        Sorted slot of the agent.
+    range_sq : float
+        Its squared neighbour distance (m^2).
+    max_nbrs : int
+        Its ``max_neighbors``.
+    grid : tuple
+        From :func:`build_grid`.
+
+    Returns
+    -------
+    ids : (k,) int64
+        Agent ids of the neighbours, nearest first (ties by id).
+    dsq : (k,) float64
+        Their squared distances (m^2).
+    """
+    order = grid[0]
+    n = order.shape[0]
+    nd = np.zeros(n)
+    km = np.zeros(n, dtype=np.int64)
+    nd[order[s]] = math.sqrt(range_sq)
+    km[order[s]] = max_nbrs
+    k = max(int(max_nbrs), 1)
+    slots = np.empty((1, k), dtype=np.int64)
+    dsq = np.empty((1, k))
+    counts = np.empty(1, dtype=np.int64)
+    query_neighbors_range(s, s + 1, nd, km, k, *grid, slots, dsq, counts)
+    c = int(counts[0])
+    return order[slots[0, :c]], dsq[0, :c]
