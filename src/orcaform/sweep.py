@@ -761,16 +761,15 @@ def plan_sweep(spec: SweepSpec, *, limit: int | None = None) -> list[RunCase]:
     default_spacing = 0.0
     n_agents = 0
     if spec.positions is not None:
-        if spec.positions.count is None or spec.positions.region == "jitter":
-            base_positions, radius = _base_agents(spec)
-            default_spacing = 2.0 * radius
-            if base_positions is None:
-                raise ScenarioError(
-                    "initial.positions: the base scenario has no agents.positions; give "
-                    "initial.positions.count",
-                    key="initial.positions.count",
-                )
-        n_agents = spec.positions.count or len(base_positions)  # type: ignore[arg-type]
+        # default spacing: twice the largest radius, so no two agents start overlapping
+        base_positions, radius = _base_agents(spec)
+        default_spacing = 2.0 * radius
+        if base_positions is None:
+            raise ScenarioError(
+                "initial.positions: the base scenario has no agents.positions",
+                key="initial.positions",
+            )
+        n_agents = spec.positions.count or len(base_positions)
     cases: list[RunCase] = []
     for gi, point in enumerate(spec.grid_points()):
         rpoint = None if spec.paired else point
