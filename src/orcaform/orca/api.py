@@ -16,11 +16,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit, prange
 from numpy.typing import ArrayLike
 
-from ..config import PARALLEL_FLAGS
+from ..config import KERNEL_FLAGS, PARALLEL_FLAGS
 from ..errors import InputError
 from .lines import agent_orca_line
 from .lp import linear_program2, linear_program3
@@ -38,6 +39,113 @@ STAGE_FULL = 3
 
 # Agents per parallel work item: scratch is allocated once per chunk.
 _CHUNK = 64
+# Below this many agents the serial driver is used (starting threads costs more than it saves).
+_PARALLEL_MIN_AGENTS = 512
+
+
+@njit(**KERNEL_FLAGS)
+def _setup(positions, velocities, radius, neighbor_dist, max_neighbors):
+    """Grid, agent state in grid order, and the neighbour-list width (serial, O(n))."""
+    n = positions.shape[0]
+    h = choose_cell_size(positions, neighbor_dist, max_neighbors)
+    if h <= 0.0:
+        h = 1.0
+    order, sx, sy, scx, scy, bucket_start, params, iparams = build_grid(positions, h)
+    svx = np.empty(n)
+    svy = np.empty(n)
+    srad = np.empty(n)
+    for s in range(n):
+        i = order[s]
+        svx[s] = velocities[i, 0]
+        svy[s] = velocities[i, 1]
+        srad[s] = radius[i]
+    k_cap = 0
+    for i in range(n):
+        k_cap = max(k_cap, min(max_neighbors[i], n - 1))
+    return order, sx, sy, scx, scy, bucket_start, params, iparams, svx, svy, srad, k_cap
+
+
+@njit(**KERNEL_FLAGS)
+def _orca_chunk(
+    c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
+    time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params, iparams,
+    svx, svy, srad, k_cap,
+    ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+    ob_tree_right, stage, out,
+):
+    """All the work for the agents in sorted slots ``[c * _CHUNK, (c + 1) * _CHUNK)``.
+
+    Allocates this chunk's scratch once (neighbour lists, ORCA lines, projected lines,
+    obstacle scratch) and writes each agent's new velocity into its own row of ``out``.
+    """
+    n = order.shape[0]
+    m = ob_point.shape[0]
+    k_buf = max(k_cap, 1)
+    s0 = c * _CHUNK
+    s1 = min(n, s0 + _CHUNK)
+    nbr_slot = np.empty((_CHUNK, k_buf), dtype=np.int64)
+    nbr_dsq = np.empty((_CHUNK, k_buf))
+    nbr_count = np.empty(_CHUNK, dtype=np.int64)
+    lines = np.empty((m + k_buf, 4))
+    proj_lines = np.empty((m + k_buf, 4))
+    ob_dist = np.empty(max(m, 1))
+    ob_id = np.empty(max(m, 1), dtype=np.int64)
+    ob_stack = np.empty(m + 1, dtype=np.int64)
+    query_neighbors_range(
+        s0, s1, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
+        bucket_start, params, iparams, nbr_slot, nbr_dsq, nbr_count,
+    )
+    for s in range(s0, s1):
+        row = s - s0
+        i = order[s]
+        n_nbrs = nbr_count[row]
+        if stage == 1:
+            out[i, 0] = n_nbrs
+            out[i, 1] = 0.0
+            continue
+
+        px = sx[s]
+        py = sy[s]
+        vx = svx[s]
+        vy = svy[s]
+        rad = srad[s]
+        speed = max_speed[i]
+        n_obst = 0
+        if m > 0:
+            n_obst = obstacle_orca_lines(
+                px, py, vx, vy, rad, time_horizon_obst[i], speed,
+                ob_point, ob_direction, ob_next, ob_prev, ob_convex,
+                ob_tree_vertex, ob_tree_left, ob_tree_right,
+                ob_dist, ob_id, ob_stack, lines,
+            )
+        n_lines = n_obst
+        inv_tau = 1.0 / time_horizon[i]
+        for k in range(n_nbrs):
+            t = nbr_slot[row, k]
+            ok, lpx, lpy, ldx, ldy = agent_orca_line(
+                px, py, vx, vy, rad, sx[t], sy[t], svx[t], svy[t], srad[t],
+                inv_tau, inv_time_step,
+            )
+            if ok:
+                lines[n_lines, 0] = lpx
+                lines[n_lines, 1] = lpy
+                lines[n_lines, 2] = ldx
+                lines[n_lines, 3] = ldy
+                n_lines += 1
+        if stage == 2:
+            out[i, 0] = n_lines
+            out[i, 1] = 0.0
+            continue
+
+        fail, rx, ry = linear_program2(
+            lines, n_lines, speed, pref_velocities[i, 0], pref_velocities[i, 1], False
+        )
+        if fail < n_lines:
+            rx, ry = linear_program3(lines, n_lines, n_obst, fail, speed, rx, ry, proj_lines)
+        out[i, 0] = rx
+        out[i, 1] = ry
+
+
 
 
 @njit(**PARALLEL_FLAGS)
@@ -50,98 +158,51 @@ def _orca_driver(
     """Parallel ORCA step; writes the new velocities into ``out`` (n, 2).
 
     All per-agent arrays are ``(n,)`` float64 (``max_neighbors`` int64), already validated.
-    Agents are processed in grid order (neighbours of consecutive agents overlap, so their
-    data is in cache), each result written to its own row, so the answer does not depend on
-    the number of threads.
+    Agents are processed in grid order, in chunks (neighbours of consecutive agents overlap,
+    so their data is in cache); each result goes to its own row, so the answer does not
+    depend on the number of threads.
     """
     n = positions.shape[0]
     if n == 0:
         return
-    m = ob_point.shape[0]
-    h = choose_cell_size(positions, neighbor_dist, max_neighbors)
-    if h <= 0.0:
-        h = 1.0
-    order, sx, sy, scx, scy, bucket_start, params, iparams = build_grid(positions, h)
-    svx = np.empty(n)
-    svy = np.empty(n)
-    srad = np.empty(n)
-    for s in prange(n):
-        i = order[s]
-        svx[s] = velocities[i, 0]
-        svy[s] = velocities[i, 1]
-        srad[s] = radius[i]
-
-    k_cap = 0
-    for i in range(n):
-        k_cap = max(k_cap, min(max_neighbors[i], n - 1))
-    k_buf = max(k_cap, 1)
-    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    order, sx, sy, scx, scy, bucket_start, params, iparams, svx, svy, srad, k_cap = _setup(
+        positions, velocities, radius, neighbor_dist, max_neighbors
+    )
     inv_time_step = 1.0 / time_step
-
-    for c in prange(n_chunks):
-        s0 = c * _CHUNK
-        s1 = min(n, s0 + _CHUNK)
-        nbr_slot = np.empty((_CHUNK, k_buf), dtype=np.int64)
-        nbr_dsq = np.empty((_CHUNK, k_buf))
-        nbr_count = np.empty(_CHUNK, dtype=np.int64)
-        lines = np.empty((m + k_buf, 4))
-        proj_lines = np.empty((m + k_buf, 4))
-        ob_dist = np.empty(max(m, 1))
-        ob_id = np.empty(max(m, 1), dtype=np.int64)
-        ob_stack = np.empty(m + 1, dtype=np.int64)
-        query_neighbors_range(
-            s0, s1, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
-            bucket_start, params, iparams, nbr_slot, nbr_dsq, nbr_count,
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        _orca_chunk(
+            c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
+            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params,
+            iparams, svx, svy, srad, k_cap,
+            ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+            ob_tree_right, stage, out,
         )
-        for s in range(s0, s1):
-            row = s - s0
-            i = order[s]
-            n_nbrs = nbr_count[row]
-            if stage == 1:
-                out[i, 0] = n_nbrs
-                out[i, 1] = 0.0
-                continue
 
-            px = sx[s]
-            py = sy[s]
-            vx = svx[s]
-            vy = svy[s]
-            rad = srad[s]
-            speed = max_speed[i]
-            n_obst = 0
-            if m > 0:
-                n_obst = obstacle_orca_lines(
-                    px, py, vx, vy, rad, time_horizon_obst[i], speed,
-                    ob_point, ob_direction, ob_next, ob_prev, ob_convex,
-                    ob_tree_vertex, ob_tree_left, ob_tree_right,
-                    ob_dist, ob_id, ob_stack, lines,
-                )
-            n_lines = n_obst
-            inv_tau = 1.0 / time_horizon[i]
-            for k in range(n_nbrs):
-                t = nbr_slot[row, k]
-                ok, lpx, lpy, ldx, ldy = agent_orca_line(
-                    px, py, vx, vy, rad, sx[t], sy[t], svx[t], svy[t], srad[t],
-                    inv_tau, inv_time_step,
-                )
-                if ok:
-                    lines[n_lines, 0] = lpx
-                    lines[n_lines, 1] = lpy
-                    lines[n_lines, 2] = ldx
-                    lines[n_lines, 3] = ldy
-                    n_lines += 1
-            if stage == 2:
-                out[i, 0] = n_lines
-                out[i, 1] = 0.0
-                continue
 
-            fail, rx, ry = linear_program2(
-                lines, n_lines, speed, pref_velocities[i, 0], pref_velocities[i, 1], False
-            )
-            if fail < n_lines:
-                rx, ry = linear_program3(lines, n_lines, n_obst, fail, speed, rx, ry, proj_lines)
-            out[i, 0] = rx
-            out[i, 1] = ry
+@njit(**KERNEL_FLAGS)
+def _orca_driver_serial(
+    positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
+    time_horizon, time_horizon_obst, time_step,
+    ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+    ob_tree_right, stage, out,
+):
+    """:func:`_orca_driver` without threads, for small crowds and one-thread runs (no
+    parallel-region start-up, which dominates below a few hundred agents)."""
+    n = positions.shape[0]
+    if n == 0:
+        return
+    order, sx, sy, scx, scy, bucket_start, params, iparams, svx, svy, srad, k_cap = _setup(
+        positions, velocities, radius, neighbor_dist, max_neighbors
+    )
+    inv_time_step = 1.0 / time_step
+    for c in range((n + _CHUNK - 1) // _CHUNK):
+        _orca_chunk(
+            c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
+            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params,
+            iparams, svx, svy, srad, k_cap,
+            ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+            ob_tree_right, stage, out,
+        )
 
 
 # ---------------------------------------------------------------------------- validation
@@ -326,7 +387,9 @@ def compute_velocities(
 def _run(args: tuple, stage: int) -> np.ndarray:
     pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, obstacles = args
     out = np.empty_like(pos)
-    _orca_driver(
+    serial = pos.shape[0] < _PARALLEL_MIN_AGENTS or numba.get_num_threads() == 1
+    driver = _orca_driver_serial if serial else _orca_driver
+    driver(
         pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
         stage, out,
     )
