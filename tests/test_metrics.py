@@ -204,7 +204,7 @@ def test_deadlock_detection_reports_who_and_when():
     ]
     assert m["deadlock_unresolved_agents"] == [4]
     assert compute_metrics(_fake(pos, vel, offsets=offs), deadlock_time=12.0)["deadlock"] is False
-    # moving (relative to the slot) is not being stuck
+    # moving is not being stuck
     vel[:, 3, 0] = 0.2
     m = compute_metrics(_fake(pos, vel, offsets=offs), deadlock_time=5.0)
     assert m["deadlock_agents"] == [2]

@@ -160,3 +160,24 @@ def test_result_plot_rejects_unknown_kind():
     assert isinstance(res, SimulationResult)
     with pytest.raises(ValueError, match="kind"):
         res.plot("histogram")
+
+
+EXAMPLES = Path(__file__).parents[1] / "examples"
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.name)
+def test_example_scenarios_run(path):
+    sc = load_scenario(path)
+    m = Simulation(sc).run().metrics()
+    assert m["collisions"] == 0 and m["obstacle_collisions"] == 0
+    assert not m["deadlock"]
+
+
+def test_example_scripts_run(tmp_path: Path, capsys):
+    import runpy
+
+    mod = runpy.run_path(str(EXAMPLES / "quickstart.py"))
+    summary = mod["main"](tmp_path)
+    assert summary["orca"]["collisions"] == 0 and summary["no-avoidance"]["collisions"] > 0
+    assert (tmp_path / "orca-trajectories.png").stat().st_size > 10_000
+    assert "min clearance" in capsys.readouterr().out

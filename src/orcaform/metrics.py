@@ -24,8 +24,8 @@ scenario sets ``record_every > 1``).  Keys:
 (m/s); ``peak_acceleration`` (m/s², largest ``|dV| / dt`` between rows).
 ``deadlock``
     True when some agent is farther than ``deadlock_distance`` from its slot (goal) and
-    moves slower than ``deadlock_speed`` *relative to its slot* (``|V - V_L|``) for longer
-    than ``deadlock_time``: ORCA's known failure in symmetric crowds.
+    moves slower than ``deadlock_speed`` for longer than ``deadlock_time``: ORCA's known
+    failure in symmetric crowds, or an agent pressed head-on against an obstacle.
     ``deadlock_agents`` (1-based), ``deadlock_first_time`` and ``deadlock_episodes``
     (``agent, start, end`` of each such stretch) say which and when;
     ``deadlock_unresolved_agents`` are those still stuck at the end of the run.
@@ -337,9 +337,8 @@ def compute_metrics(
     else:
         out["peak_acceleration"] = 0.0
 
-    # ---- deadlock: far from the slot and (nearly) still relative to it, for long enough
-    rel_speed = np.hypot(*np.moveaxis(vel - result.leader_velocity[:, None, :], -1, 0))
-    stuck = (err > dl_dist) & (rel_speed < dl_speed)
+    # ---- deadlock: far from the slot (goal) and nearly still, for long enough
+    stuck = (err > dl_dist) & (speed < dl_speed)
     episodes = []
     for i in range(n):
         for a, b in _runs(stuck[:, i]):

@@ -76,15 +76,27 @@ def snapshot_rows(result: SimulationResult, count: int | None = None) -> list[in
     for tc in result.change_times:
         bounds.append(int(np.searchsorted(result.time, tc - 1e-9 * result.dt)))
     bounds.append(T)
-    rows = {0, T - 1}
-    rows.update(max(b - 1, 0) for b in bounds[1:-1])
+    wanted = [0, T - 1] + [max(b - 1, 0) for b in bounds[1:-1]]
     if result.n_agents >= 2:
         mins, _, _ = pair_clearance(result.positions, result.radius)
         for a, b in zip(bounds[:-1], bounds[1:]):
             # only a real close approach (clearly closer than where the phase ends up)
             if b > a and mins[a:b].min() < 0.9 * mins[b - 1]:
-                rows.add(a + int(np.argmin(mins[a:b])))
+                wanted.append(a + int(np.argmin(mins[a:b])))
+    # in order of priority; skip a row where the agents are (almost) where they were at a
+    # row already kept: the picture would repeat and the labels overlap
+    pos = result.positions
+    rows: list[int] = []
+    for r in wanted:
+        if all(_moved(pos[r], pos[q]) for q in rows):
+            rows.append(r)
     return sorted(rows)
+
+
+def _moved(p: np.ndarray, q: np.ndarray) -> bool:
+    """Some agent moved by more than a tenth of the formation's extent between p and q."""
+    extent = float(np.ptp(q, axis=0).max()) if q.shape[0] > 1 else 1.0
+    return float(np.hypot(*(p - q).T).max()) > 0.1 * max(extent, 1e-9)
 
 
 def _ring_order(p: np.ndarray) -> np.ndarray:
