@@ -192,9 +192,13 @@ def write_plots(table: pd.DataFrame, spec: SweepSpec, out_dir: str | Path) -> li
                                  squeeze=False)
         for ax, panel in zip(axes[0], panels):
             if panel == "rates":
-                for name, label, marker in (("collision_rate", "collision", "o"),
-                                            ("deadlock_rate", "deadlock", "s"),
-                                            ("settled_rate", "settled", "^")):
+                later = [c[len("phase"):-len("_settled_rate")] for c in summary.columns
+                         if c.startswith("phase") and c.endswith("_settled_rate")]
+                series = [("collision_rate", "collision", "o"), ("deadlock_rate", "deadlock", "s"),
+                          ("settled_rate", "settled", "^")]
+                series += [(f"phase{k}_settled_rate", f"settled after change {k}", "v")
+                           for k in later]
+                for name, label, marker in series:
                     if name in summary:
                         p = summary[name].to_numpy(dtype=float)
                         n = np.maximum(summary["runs"] - summary["failed"], 1).to_numpy(float)
@@ -206,8 +210,13 @@ def write_plots(table: pd.DataFrame, spec: SweepSpec, out_dir: str | Path) -> li
             elif panel == "settle_time":
                 q10, q50, q90 = (summary[f"settle_time_q{round(q * 100):02d}"].to_numpy(float)
                                  for q in QUANTILES)
-                ax.fill_between(x, q10, q90, alpha=0.25, label="10-90 %")
-                ax.plot(x, q50, marker="o", label="median")
+                ax.fill_between(x, q10, q90, alpha=0.25, label="10-90 % after the start")
+                ax.plot(x, q50, marker="o", label="median after the start")
+                for c in summary.columns:
+                    if c.startswith("phase") and c.endswith("_settle_time_q50"):
+                        k = c[len("phase"):-len("_settle_time_q50")]
+                        ax.plot(x, summary[c].to_numpy(float), marker="v", ls="--",
+                                label=f"median after change {k}")
                 ax.set_ylabel("settle time (s)")
                 ax.legend(fontsize=8)
             else:
@@ -221,6 +230,10 @@ def write_plots(table: pd.DataFrame, spec: SweepSpec, out_dir: str | Path) -> li
             ax.set_xlabel(key)
             if labels is not None:
                 ax.set_xticks(x, labels, rotation=30)
+            elif len(x) > 2 and x.min() > 0 and x.max() / x.min() >= 8:
+                ax.set_xscale("log")  # e.g. time horizons 0.5 .. 5: spread the small values
+                ax.set_xticks(x, [f"{v:g}" for v in x])
+                ax.minorticks_off()
             ax.grid(alpha=0.3)
         fig.suptitle(f"{spec.name}: {len(table)} runs, {spec.runs} seeds per value")
         fig.tight_layout()
