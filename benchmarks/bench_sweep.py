@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,36 +46,47 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", type=int, default=40, help="runs per measurement (default 40)")
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="measure each worker count this many times, interleaved (1 2 1 2 ...), "
+                    "and report the median: other load on the machine then biases no count")
     ap.add_argument("--json", type=Path, help="also write the numbers here")
     args = ap.parse_args()
 
     spec = parse_sweep({**SWEEP, "runs": args.runs}, name="bench")
     results = {"runs": args.runs, "cpu_count": os.cpu_count(), "loadavg_before": os.getloadavg()}
-    per_workers = {}
+    samples: dict[int, list[dict[str, float]]] = {w: [] for w in args.workers}
     with tempfile.TemporaryDirectory() as tmp:
-        for w in args.workers:
-            t0 = time.perf_counter()
-            outcome = run_sweep(spec, Path(tmp) / f"w{w}", workers=w, plots=False)
-            total = time.perf_counter() - t0
-            assert outcome.n_ran == args.runs and outcome.n_failed == 0
-            per_workers[w] = {
-                "runs_per_second": outcome.runs_per_second,
-                "running_seconds": outcome.elapsed,
-                "total_seconds": total,
-                "overhead_seconds": total - outcome.elapsed,
-                "mean_run_wall_time": float(outcome.table["wall_time"].mean()),
-            }
-            print(
-                f"workers={w}: {outcome.runs_per_second:6.2f} runs/s "
-                f"({outcome.elapsed:.1f} s running, {total - outcome.elapsed:.1f} s start-up, "
-                f"warm-up and writing; mean run {per_workers[w]['mean_run_wall_time']:.3f} s)",
-                flush=True,
-            )
+        for rep in range(args.repeat):
+            for w in args.workers:
+                t0 = time.perf_counter()
+                outcome = run_sweep(spec, Path(tmp) / f"w{w}-{rep}", workers=w, plots=False)
+                total = time.perf_counter() - t0
+                assert outcome.n_ran == args.runs and outcome.n_failed == 0
+                sample = {
+                    "runs_per_second": outcome.runs_per_second,
+                    "running_seconds": outcome.elapsed,
+                    "total_seconds": total,
+                    "overhead_seconds": total - outcome.elapsed,
+                    "mean_run_wall_time": float(outcome.table["wall_time"].mean()),
+                }
+                samples[w].append(sample)
+                print(
+                    f"workers={w}: {sample['runs_per_second']:6.2f} runs/s "
+                    f"({outcome.elapsed:.1f} s running, {sample['overhead_seconds']:.1f} s "
+                    f"start-up, warm-up and writing; mean run {sample['mean_run_wall_time']:.3f}"
+                    f" s; load {os.getloadavg()[0]:.2f})",
+                    flush=True,
+                )
+    per_workers = {
+        w: {k: statistics.median(s[k] for s in v) for k in v[0]} | {"samples": v}
+        for w, v in samples.items()
+    }
     results["workers"] = per_workers
     if 1 in per_workers and 2 in per_workers:
         speedup = per_workers[2]["runs_per_second"] / per_workers[1]["runs_per_second"]
         results["speedup_2_over_1"] = speedup
-        print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x")
+        print(f"median runs/s: 1 worker {per_workers[1]['runs_per_second']:.2f}, 2 workers "
+              f"{per_workers[2]['runs_per_second']:.2f}; speed-up {speedup:.2f}x")
     fresh = fresh_process_run_seconds()
     results["fresh_process_run_seconds"] = fresh
     print(f"one run in a fresh process (import + cache load + run): {fresh:.2f} s")
