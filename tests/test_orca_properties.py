@@ -85,7 +85,7 @@ scenes = st.tuples(
 )
 
 
-@settings(max_examples=60)
+@settings(max_examples=150)
 @given(scenes)
 def test_matches_naive(scene):
     seed, n, kind, hetero, poly_key = scene
@@ -98,7 +98,7 @@ def test_matches_naive(scene):
     np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
 
 
-@settings(max_examples=40)
+@settings(max_examples=80)
 @given(scenes)
 def test_feasible_result_satisfies_every_half_plane(scene):
     seed, n, kind, hetero, poly_key = scene
@@ -119,7 +119,7 @@ def test_feasible_result_satisfies_every_half_plane(scene):
             assert worst <= 1e-9, (i, worst)
 
 
-@settings(max_examples=30)
+@settings(max_examples=50)
 @given(scenes, st.integers(0, 2**31))
 def test_permuting_agents_permutes_the_result(scene, perm_seed):
     seed, n, kind, hetero, poly_key = scene
@@ -204,7 +204,7 @@ def _all_neighbors(pos, nd, kmax, h):
     return result
 
 
-@settings(max_examples=40)
+@settings(max_examples=80)
 @given(st.integers(0, 2**31), st.integers(2, 120),
        st.sampled_from(["uniform", "clusters", "line", "lattice"]),
        st.sampled_from([0.05, 0.3, 1.0, 4.0, 50.0, "auto"]))

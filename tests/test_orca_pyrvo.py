@@ -12,6 +12,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from naive import naive_lp2, naive_lp3, naive_orca_lines
 from orcaform.orca import Obstacles, compute_velocities
 
 pyrvo = __import__("pytest").importorskip("pyrvo")
@@ -61,6 +62,7 @@ def _run_pair(seed, n, dense, obstacle_key, steps=100):
     obstacles = Obstacles(polygons) if polygons else None
 
     errors = []
+    suspects = []
     for _ in range(steps):
         pos = np.array([sim.get_agent_position(i).to_tuple() for i in range(n)])
         vel = np.array([sim.get_agent_velocity(i).to_tuple() for i in range(n)])
@@ -76,24 +78,71 @@ def _run_pair(seed, n, dense, obstacle_key, steps=100):
         theirs = np.array([sim.get_agent_velocity(i).to_tuple() for i in range(n)])
         ours = compute_velocities(pos, vel, pref, time_step=dt, obstacles=obstacles, **params)
         assert np.all(np.isfinite(ours))
-        errors.append(np.hypot(*(ours - theirs).T))
+        err = np.hypot(*(ours - theirs).T)
+        for i in np.flatnonzero(err > _SUSPECT):
+            suspects.append((i, ours[i], theirs[i], pos, vel, pref))
+        errors.append(err)
+    _explain_far_rows(suspects, params, dt, obstacles)
     return np.concatenate(errors)
 
 
-def _check_float32_rule(err):
+# A few rows may differ by more than the float32 rule expects, for two reasons we have seen,
+# both float32 RVO2's:
+# * two agent lines almost (but not within RVO_EPSILON) antiparallel: linearProgram3 works with
+#   points far away and linearProgram1's discriminant cancels catastrophically (RVO2's answer
+#   then even leaves its own speed circle);
+# * an agent sliding along an obstacle sits at distance = radius to rounding, so which branch of
+#   the obstacle-line case split is taken depends on the last bit.
+# Every row above _SUSPECT must agree with the plain-Python float64 reference (so the difference
+# is not ours), and such rows must be rare.
+_SUSPECT = 1e-3
+
+
+def _explain_far_rows(suspects, params, dt, obstacles):
+    for i, ours, _theirs, pos, vel, pref in suspects:
+        speed = params["max_speed"][i]
+        lines, n_obst = naive_orca_lines(i, pos, vel, params["radius"], params["max_speed"],
+                                         params["neighbor_dist"], params["max_neighbors"],
+                                         params["time_horizon"], params["time_horizon_obst"],
+                                         dt, obstacles)
+        fail, want = naive_lp2(lines, speed, tuple(pref[i]), False)
+        if fail < len(lines):
+            want = naive_lp3(lines, n_obst, fail, speed, want)
+        np.testing.assert_allclose(ours, want, rtol=0.0, atol=1e-9)
+
+
+def _check_float32_rule(err, small=False):
+    """The README's float64-vs-float32 rule; ``small`` scenes (a few hundred to a few thousand
+    mostly crowded rows) get a count allowance instead of percentages."""
     worst = float(err.max())
-    assert np.mean(err <= 1e-3) >= 0.998, worst
-    assert np.mean(err <= 1e-5) >= 0.99, worst
-    assert worst <= 5e-2
+    if small:
+        assert np.sum(err > 1e-3) <= max(3, 0.002 * err.size), worst
+        assert np.mean(err <= 1e-5) >= 0.95, worst
+    else:
+        assert np.mean(err <= 1e-3) >= 0.998, worst
+        assert np.mean(err <= 1e-5) >= 0.99, worst
+        assert worst <= 5e-2
 
 
-@settings(max_examples=12)
+@settings(max_examples=30)
 @given(st.integers(0, 2**31), st.integers(2, 30), st.booleans(),
        st.sampled_from(sorted(OBSTACLE_SETS)))
 def test_matches_pyrvo_each_step(seed, n, dense, obstacle_key):
-    _check_float32_rule(_run_pair(seed, n, dense, obstacle_key))
+    # One small scene is a few thousand rows, mostly crowded ones; the README's 99 % at 1e-5
+    # is a rule for whole scenarios and is checked on the aggregate below.
+    _check_float32_rule(_run_pair(seed, n, dense, obstacle_key), small=True)
 
 
 def test_matches_pyrvo_dense_crowd_with_overlaps():
     # 60 agents packed in a 5 x 5 box, so many start overlapping (the collision branch).
     _check_float32_rule(_run_pair(12345, 60, True, "mixed", steps=120))
+
+
+def test_matches_pyrvo_aggregate_of_scenes():
+    err = np.concatenate([
+        _run_pair(seed, n, dense, key)
+        for seed, n, dense, key in [(1, 25, True, "mixed"), (2, 30, False, "nonconvex"),
+                                    (3, 12, True, "segments"), (4, 30, False, "convex"),
+                                    (5, 20, True, "none"), (6, 30, False, "mixed")]
+    ])
+    _check_float32_rule(err)
