@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from .errors import InputError
+from .io import _UMASK
 
 if TYPE_CHECKING:  # pragma: no cover
     from .simulation import SimulationResult
@@ -41,8 +42,8 @@ def _colors(n: int) -> list[Any]:
     return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
 
 
-def _new_figure(figsize: tuple[float, float]) -> Figure:
-    fig = Figure(figsize=figsize, layout="constrained")
+def _new_figure(figsize: tuple[float, float], layout: str | None = "constrained") -> Figure:
+    fig = Figure(figsize=figsize, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
@@ -289,9 +290,9 @@ def animate(
     result: SimulationResult,
     path: str | os.PathLike[str],
     *,
-    fps: int = 20,
-    max_frames: int = 200,
-    dpi: int = 80,
+    fps: int = 15,
+    max_frames: int = 150,
+    dpi: int = 72,
     trail: int = 40,
 ) -> Path:
     """Write an animation of the run with agent discs drawn to scale.
@@ -328,9 +329,6 @@ def animate(
     T, n = pos.shape[:2]
     frames = np.unique(np.linspace(0, T - 1, min(max_frames, T)).round().astype(int))
     colors = _colors(n)
-    fig = _new_figure((6.4, 6.0))
-    ax = fig.add_subplot()
-    _draw_obstacles(ax, result)
     lp = result.leader_position
     pts = pos.reshape(-1, 2)
     if result.scenario.is_formation:
@@ -338,6 +336,14 @@ def animate(
     r_max = float(result.radius.max())
     lo = pts.min(axis=0) - 2 * r_max - 1.0
     hi = pts.max(axis=0) + 2 * r_max + 1.0
+    span = hi - lo
+    width = 7.0
+    height = float(np.clip(width * 0.86 * span[1] / span[0] + 0.9, 3.0, 8.0))
+    # no layout engine: it would re-run on every frame (most of the time went there)
+    fig = _new_figure((width, height), layout=None)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.7 / height, top=1 - 0.45 / height)
+    ax = fig.add_subplot()
+    _draw_obstacles(ax, result)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
@@ -372,6 +378,7 @@ def animate(
     os.close(fd)
     try:
         anim.save(tmp, writer=writer, dpi=dpi)
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, dest)
     except BaseException:
         try:
