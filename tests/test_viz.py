@@ -59,13 +59,15 @@ def test_trajectories_figure(tmp_path: Path):
 def test_errors_figure(tmp_path: Path):
     res = _paper1()
     fig = viz.plot_errors(res)
-    ax_x, ax_y, ax_c = fig.axes
+    ax_x, ax_y, ax_norm, ax_c = fig.axes
     ex = {ln.get_label(): ln for ln in ax_x.get_lines()}
     np.testing.assert_array_equal(ex["agent 3"].get_ydata(), res.formation_error[:, 2, 0])
     ey = {ln.get_label(): ln for ln in ax_y.get_lines()}
     np.testing.assert_array_equal(ey["agent 1"].get_ydata(), res.formation_error[:, 0, 1])
     # the formation change is marked on every panel
-    for ax in (ax_x, ax_y, ax_c):
+    size = next(ln for ln in ax_norm.get_lines() if ln.get_label() == "max over agents")
+    np.testing.assert_allclose(size.get_ydata()[0], np.hypot(5, 5))
+    for ax in (ax_x, ax_y, ax_norm, ax_c):
         assert any(np.all(np.asarray(ln.get_xdata()) == 100.0) for ln in ax.get_lines())
     clearance = next(ln for ln in ax_c.get_lines() if ln.get_label() == "min pairwise clearance")
     assert np.asarray(clearance.get_ydata()).min() >= 0.0
@@ -85,7 +87,7 @@ def test_result_plot_delegates():
     res = Simulation(load_scenario("paper-2", {"duration": 5.0})).run()
     assert len(res.plot().axes) == 3  # paths, legend, closest-approach zoom
     assert len(res.plot(zoom=False).axes) == 1
-    assert len(res.plot("errors").axes) == 3
+    assert len(res.plot("errors").axes) == 4
 
 
 def test_animation_gif(tmp_path: Path):

@@ -233,12 +233,13 @@ def plot_errors(
     result: SimulationResult,
     *,
     title: str | None = None,
-    figsize: tuple[float, float] = (9.0, 7.0),
+    figsize: tuple[float, float] = (9.0, 8.5),
 ) -> Figure:
     """Formation tracking error on X and Y of every agent over time (the paper's Fig. 5).
 
-    A third panel shows the minimum pairwise clearance (distance minus the sum of radii); it
-    must stay at or above zero.  Formation changes are marked by vertical dashed lines.  In
+    A third panel shows the size of the error on a log scale (max and RMS over agents), a
+    fourth the minimum pairwise clearance (distance minus the sum of radii), which must stay
+    at or above zero.  Formation changes are marked by vertical dashed lines.  In
     goal scenarios the error is ``position - goal``.
 
     Returns
@@ -248,7 +249,7 @@ def plot_errors(
     from .metrics import pair_clearance
 
     fig = _new_figure(figsize)
-    axes = fig.subplots(3, 1, sharex=True, height_ratios=[3, 3, 2])
+    axes = fig.subplots(4, 1, sharex=True, height_ratios=[3, 3, 2, 2])
     err = result.formation_error
     t = result.time
     n = result.n_agents
@@ -263,14 +264,24 @@ def plot_errors(
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_ylabel(f"e_{comp.lower()} (m)")
         ax.set_title(f"{comp}-axis position tracking error", fontsize=10, loc="left")
+    # the size of the error on a log scale: how far it converges (to rounding, or a residual)
+    norm = np.hypot(err[..., 0], err[..., 1])
+    axes[2].semilogy(t, np.maximum(norm.max(axis=1), 1e-16), color="k", lw=1.0,
+                     label="max over agents")  # fmt: skip
+    axes[2].semilogy(t, np.maximum(np.sqrt(np.mean(norm**2, axis=1)), 1e-16), color="0.5",
+                     lw=1.0, ls="--", label="rms over agents")  # fmt: skip
+    axes[2].set_ylabel("|e| (m)")
+    axes[2].set_title("size of the error (log scale)", fontsize=10, loc="left")
+    axes[2].legend(loc="upper right", fontsize=8)
+    ax_c = axes[3]
     if n >= 2:
         mins, _, _ = pair_clearance(result.positions, result.radius)
-        axes[2].plot(t, mins, color="tab:red", lw=1.0, label="min pairwise clearance")
-        axes[2].axhline(0.0, color="k", lw=0.8, ls="-")
-        axes[2].set_yscale("symlog", linthresh=0.1)
-    axes[2].set_ylabel("clearance (m)")
-    axes[2].set_xlabel("time (s)")
-    axes[2].set_title("distance minus sum of radii (< 0 = overlap)", fontsize=10, loc="left")
+        ax_c.plot(t, mins, color="tab:red", lw=1.0, label="min pairwise clearance")
+        ax_c.axhline(0.0, color="k", lw=0.8, ls="-")
+        ax_c.set_yscale("symlog", linthresh=0.1)
+    ax_c.set_ylabel("clearance (m)")
+    ax_c.set_xlabel("time (s)")
+    ax_c.set_title("distance minus sum of radii (< 0 = overlap)", fontsize=10, loc="left")
     for ax in axes:
         for j, tc in enumerate(result.change_times):
             ax.axvline(tc, color="0.3", ls="--", lw=1.0,
@@ -279,7 +290,7 @@ def plot_errors(
     if not many or len(result.change_times):
         axes[0].legend(loc="upper right", fontsize=8, ncols=2 if n <= 6 else 1)
     if n >= 2:
-        axes[2].legend(loc="upper right", fontsize=8)
+        ax_c.legend(loc="upper right", fontsize=8)
     ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
     kind = "formation error" if result.scenario.is_formation else "distance to goal"
     fig.suptitle(title or f"{result.scenario.name}: {kind} ({ca})")
