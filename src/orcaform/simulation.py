@@ -247,11 +247,8 @@ def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.nd
         "time_horizon_obst": a.time_horizon_obst,
         "obstacles": scenario.obstacle_set(),
     }
-    # A pre-validated entry point (validation done once, kernels called directly) when the
-    # ORCA module offers one; otherwise the validating public function.
-    prepare = getattr(api, "prepare", None)
-    if prepare is not None:
-        return prepare(n=scenario.n_agents, **params)
+    # The ORCA module offers no pre-validated entry point; its validation costs about half
+    # of a four-agent step, which is still well under a millisecond.
     compute = api.compute_velocities
 
     def step(p: np.ndarray, v: np.ndarray, vp: np.ndarray) -> np.ndarray:
