@@ -17,7 +17,7 @@ from orcaform.simulation import Simulation, SimulationResult, clamp_speed, goal_
 
 # Every built-in runs here; the long ones are shortened (the full paper runs are in
 # test_paper.py, the full circle/blocks runs are too long for the suite).
-SHORT = {"circle": 60.0, "blocks": 40.0}
+SHORT = {"circle": 120.0, "blocks": 60.0}  # long enough for the crowds to meet
 
 
 @pytest.mark.parametrize("name", list_scenarios())
