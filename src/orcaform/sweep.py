@@ -1363,23 +1363,22 @@ def run_sweep(
             else _DaskEngine(workers, scheduler, warm_up, timeout)
         )
         writer = _PartWriter(out, flush_every, flush_seconds)
-        bar = _progress_bar(len(plan), len(plan) - len(todo), progress, spec.name)
         failed = 0
-        try:
-            with engine:
-                t0 = time.perf_counter()
-                try:
-                    for row in engine.rows(chunks, runner):
-                        writer.add(row)
-                        if row.get("error") is not None:
-                            failed += 1
-                            bar.set_postfix(failed=failed, refresh=False)
-                        bar.update(1)
-                finally:
-                    elapsed = time.perf_counter() - t0
-                    writer.flush()
-        finally:
-            bar.close()
+        with engine:
+            # the bar starts once the workers are up and warm, so its rate is the runs' rate
+            bar = _progress_bar(len(plan), len(plan) - len(todo), progress, spec.name)
+            t0 = time.perf_counter()
+            try:
+                for row in engine.rows(chunks, runner):
+                    writer.add(row)
+                    if row.get("error") is not None:
+                        failed += 1
+                        bar.set_postfix(failed=failed, refresh=False)
+                    bar.update(1)
+            finally:
+                elapsed = time.perf_counter() - t0
+                writer.flush()
+                bar.close()
         done = _select_rows(_read_parts(out), wanted, False)
         _compact_parts(out, [done[c.run_id] for c in plan if c.run_id in done])
 
@@ -1403,6 +1402,8 @@ def run_sweep(
 
 
 def _progress_bar(total: int, initial: int, enabled: bool, name: str) -> Any:
+    import shutil
+
     from tqdm.auto import tqdm
 
     return tqdm(
@@ -1412,7 +1413,9 @@ def _progress_bar(total: int, initial: int, enabled: bool, name: str) -> Any:
         unit="run",
         file=sys.stderr,
         disable=not (enabled and sys.stderr.isatty()),
-        dynamic_ncols=True,
+        # a terminal that reports no size (0 columns) would get an empty bar
+        ncols=min(shutil.get_terminal_size((100, 24)).columns, 120),
+        smoothing=0.05,
     )
 
 
