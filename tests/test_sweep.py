@@ -234,6 +234,20 @@ def test_missing_and_malformed_files(tmp_path):
         load_sweep(write_sweep(tmp_path, text="base = \n"))
 
 
+def test_default_min_spacing_is_twice_the_radius(tmp_path):
+    # paper-1's radius is 0.3: in a 3 m box, 4 agents drawn without min_spacing would often
+    # come closer than 0.6 m; by default they never do
+    text = "base = 'paper-1'\nruns = 40\n[initial]\npositions = {box = [[0, 0], [3, 3]]}\n"
+    plan = plan_sweep(load_sweep(write_sweep(tmp_path, text=text)))
+    closest = []
+    for case in plan:
+        p = np.asarray(case.overrides["agents.positions"])
+        d = np.hypot(*(p[:, None] - p[None, :]).transpose(2, 0, 1))
+        closest.append(d[~np.eye(4, dtype=bool)].min())
+    assert min(closest) >= 0.6
+    assert min(closest) < 0.9  # the constraint was active, not trivially satisfied
+
+
 def test_impossible_min_spacing_is_a_clear_error():
     sampler = PositionSampler.from_toml(
         {"box": [[0, 0], [1, 1]], "min_spacing": 2.0, "max_tries": 20}

@@ -1344,10 +1344,10 @@ def run_sweep(
         raise ScenarioError(
             f"chunk_size: expected an integer >= 1, got {chunk_size!r}", key="chunk_size"
         )
+    plan = plan_sweep(spec)  # before touching the folder: a bad sweep leaves nothing behind
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "sweep.json", json.dumps(_jsonable(spec.to_dict()), indent=2) + "\n")
-    plan = plan_sweep(spec)
     wanted = {c.run_id for c in plan}
     done = _select_rows(_read_parts(out), wanted, retry_errors)
     todo = [c for c in plan if c.run_id not in done]
