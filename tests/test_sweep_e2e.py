@@ -4,6 +4,7 @@ terminal sends it) and resume give the uninterrupted table."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import signal
@@ -16,7 +17,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orcaform.sweep import _read_parts, default_runner, flatten_metrics, load_sweep, plan_sweep
+from orcaform.sweep import (
+    _read_parts,
+    default_runner,
+    flatten_metrics,
+    list_sweeps,
+    load_sweep,
+    plan_sweep,
+    run_sweep,
+)
 
 RUNS = 3  # seeds per grid point (the shipped file has 200)
 #: columns that legitimately differ between two runs of the same case
@@ -134,3 +143,12 @@ def test_user_mistakes_are_one_line_and_exit_2(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "agents.time_horzon" in lines[0], proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name", list_sweeps())
+def test_every_shipped_sweep_runs_one_seed_per_grid_point(name, tmp_path):
+    spec = dataclasses.replace(load_sweep(name), runs=1)
+    outcome = run_sweep(spec, tmp_path / "out", workers=0, plots=False)
+    assert len(outcome.table) == spec.n_points
+    assert outcome.table["error"].isna().all(), outcome.table["error"].dropna().tolist()
+    assert outcome.table["min_clearance"].notna().all()

@@ -186,6 +186,7 @@ def write_plots(table: pd.DataFrame, spec: SweepSpec, out_dir: str | Path) -> li
         summary = summarize(table, spec, by=[key])
         summary = summary.set_index(key).reindex(values).reset_index()
         x, labels = _x_positions(values)
+        ls = "-" if labels is None else "none"  # no lines between unordered categories
         panels = [q for q in ("rates", "settle_time", "min_clearance")
                   if q == "rates" or q in cols]
         fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6),
@@ -203,7 +204,7 @@ def write_plots(table: pd.DataFrame, spec: SweepSpec, out_dir: str | Path) -> li
                         p = summary[name].to_numpy(dtype=float)
                         n = np.maximum(summary["runs"] - summary["failed"], 1).to_numpy(float)
                         err = np.sqrt(np.clip(p * (1 - p), 0, None) / n)  # binomial std. error
-                        ax.errorbar(x, p, yerr=err, marker=marker, capsize=3, label=label)
+                        ax.errorbar(x, p, yerr=err, marker=marker, capsize=3, label=label, ls=ls)
                 ax.set_ylim(-0.05, 1.05)
                 ax.set_ylabel("fraction of runs")
                 ax.legend(fontsize=8)
@@ -211,18 +212,19 @@ def write_plots(table: pd.DataFrame, spec: SweepSpec, out_dir: str | Path) -> li
                 q10, q50, q90 = (summary[f"settle_time_q{round(q * 100):02d}"].to_numpy(float)
                                  for q in QUANTILES)
                 ax.fill_between(x, q10, q90, alpha=0.25, label="10-90 % after the start")
-                ax.plot(x, q50, marker="o", label="median after the start")
+                ax.plot(x, q50, marker="o", ls=ls, label="median after the start")
                 for c in summary.columns:
                     if c.startswith("phase") and c.endswith("_settle_time_q50"):
                         k = c[len("phase"):-len("_settle_time_q50")]
-                        ax.plot(x, summary[c].to_numpy(float), marker="v", ls="--",
+                        ax.plot(x, summary[c].to_numpy(float), marker="v",
+                                ls="--" if labels is None else "none",
                                 label=f"median after change {k}")
                 ax.set_ylabel("settle time (s)")
                 ax.legend(fontsize=8)
             else:
                 ax.plot(x, summary["min_clearance_median"].to_numpy(float), marker="o",
-                        label="median")
-                ax.plot(x, summary["min_clearance_min"].to_numpy(float), marker="v",
+                        ls=ls, label="median")
+                ax.plot(x, summary["min_clearance_min"].to_numpy(float), marker="v", ls=ls,
                         label="min")
                 ax.axhline(0.0, color="k", lw=0.8, ls="--")
                 ax.set_ylabel("min clearance (m)")
