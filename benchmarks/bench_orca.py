@@ -62,13 +62,11 @@ def pref_velocities(pos, goal, max_speed):
     return d * scale[:, None]
 
 
-def run_interleaved(pos0, goal, p, steps, threads):
-    """Step pyrvo and orcaform side by side, each on its own trajectory.
-
-    Every step is timed for pyrvo's ``do_step`` and for ``compute_velocities`` once per thread
-    count in ``threads`` (the results are identical, so one orcaform trajectory serves all);
-    interleaving keeps a changing machine load from favouring either side.  Returns the total
-    seconds ``(pyrvo, {threads: orcaform})`` and orcaform's final ``(positions, velocities)``.
+def run_interleaved(pos0, goal, p, steps, n_threads):
+    """Step pyrvo and orcaform (on ``n_threads`` numba threads) side by side, each on its own
+    trajectory, timing pyrvo's ``do_step`` and orcaform's ``compute_velocities`` in turns, so
+    that a changing machine load hits both alike.  Returns ``(t_pyrvo, t_orcaform)`` in
+    seconds and orcaform's final ``(positions, velocities)``.
     """
     import pyrvo
 
@@ -78,8 +76,9 @@ def run_interleaved(pos0, goal, p, steps, threads):
     for x, y in pos0:
         sim.add_agent((float(x), float(y)))
     n = len(pos0)
+    numba.set_num_threads(n_threads)
     t_rvo = 0.0
-    t_ours = {thr: 0.0 for thr in threads}
+    t_ours = 0.0
     pos = pos0.copy()
     vel = np.zeros_like(pos)
     for _ in range(steps):
@@ -92,15 +91,9 @@ def run_interleaved(pos0, goal, p, steps, threads):
         t_rvo += time.perf_counter() - t0
 
         pref = pref_velocities(pos, goal, p["max_speed"])
-        new = None
-        for thr in threads:
-            numba.set_num_threads(thr)
-            t0 = time.perf_counter()
-            out = compute_velocities(pos, vel, pref, **p)
-            t_ours[thr] += time.perf_counter() - t0
-            assert new is None or np.array_equal(new, out)
-            new = out
-        vel = new
+        t0 = time.perf_counter()
+        vel = compute_velocities(pos, vel, pref, **p)
+        t_ours += time.perf_counter() - t0
         pos = pos + vel * p["time_step"]
     return t_rvo, t_ours, (pos, vel)
 
@@ -131,14 +124,17 @@ def breakdown(pos, vel, goal, p, repeats):
 
 
 def compile_times() -> tuple[float, float]:
-    """(cold compile + first call, warm-cache first call) of compute_velocities, in fresh
-    processes, with an empty numba cache directory for the cold run."""
+    """(cold compile + first calls, warm-cache first calls) of compute_velocities in fresh
+    processes (import included), with an empty numba cache directory for the cold run."""
     code = (
         "import time; t0 = time.perf_counter();"
         "import numpy as np; from orcaform.orca import compute_velocities;"
-        "p = np.random.default_rng(0).uniform(-5, 5, (50, 2));"
-        "compute_velocities(p, 0*p, 0*p+1, time_step=0.25, radius=0.3, max_speed=1.0,"
-        " neighbor_dist=3.0, max_neighbors=5, time_horizon=2.0, time_horizon_obst=2.0);"
+        "kw = dict(time_step=0.25, radius=0.3, max_speed=1.0, neighbor_dist=3.0,"
+        " max_neighbors=5, time_horizon=2.0, time_horizon_obst=2.0);"
+        "rng = np.random.default_rng(0);"
+        # 50 agents run the serial driver, 2000 the parallel one: compile both.
+        "[compute_velocities(p, 0*p, 0*p+1, **kw) for p in"
+        " (rng.uniform(-5, 5, (50, 2)), rng.uniform(-50, 50, (2000, 2)))];"
         "print(time.perf_counter() - t0)"
     )
     with tempfile.TemporaryDirectory() as cache:
@@ -163,28 +159,28 @@ def main(argv=None) -> int:
         cold, warm = compile_times()
         print(f"numba: cold compile + first call {cold:.2f} s; warm-cache start {warm:.2f} s")
 
-    # Compile in this process before timing.
-    pos, goal, p = make_scene("crowd", 64)
-    compute_velocities(pos, pos * 0.0, -pos, **p)
+    # Compile (or load from the cache) both drivers before timing.
+    for n_warm in (64, 2048):
+        pos, goal, p = make_scene("crowd", n_warm)
+        compute_velocities(pos, pos * 0.0, -pos, **p)
 
-    threads = sorted({1, max_threads})
     print()
-    print("| scene | n | steps | pyrvo M agent-steps/s | orcaform 1 thread | ratio | "
-          f"orcaform {max_threads} threads | ratio |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| scene | n | steps | threads | pyrvo M agent-steps/s | orcaform M agent-steps/s "
+          "| ratio |")
+    print("|---|---|---|---|---|---|---|")
     details = []
     for kind in ("circle", "crowd"):
         for n in sizes:
             steps = min(100, max(3, int((2e5 if args.quick else 1e6) // n)))
             pos0, goal, p = make_scene(kind, n)
-            t_rvo, t_ours, state = run_interleaved(pos0, goal, p, steps, threads)
-            r_rvo = n * steps / t_rvo
-            r1 = n * steps / t_ours[1]
-            r2 = n * steps / t_ours[max_threads]
-            print(f"| {kind} | {n} | {steps} | {r_rvo / 1e6:.3f} | {r1 / 1e6:.3f} | "
-                  f"{r1 / r_rvo:.2f}x | {r2 / 1e6:.3f} | {r2 / r_rvo:.2f}x |", flush=True)
+            for thr in sorted({1, max_threads}):
+                t_rvo, t_ours, state = run_interleaved(pos0, goal, p, steps, thr)
+                r_rvo = n * steps / t_rvo
+                r_ours = n * steps / t_ours
+                print(f"| {kind} | {n} | {steps} | {thr} | {r_rvo / 1e6:.3f} | "
+                      f"{r_ours / 1e6:.3f} | {r_ours / r_rvo:.2f}x |", flush=True)
             numba.set_num_threads(1)
-            details.append((kind, n, breakdown(state[0], state[1], goal, p, 3 if n > 1e4 else 7)))
+            details.append((kind, n, breakdown(state[0], state[1], goal, p, 5)))
             numba.set_num_threads(max_threads)
 
     print()

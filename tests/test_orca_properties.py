@@ -18,6 +18,7 @@ from orcaform.orca import Obstacles, compute_velocities
 from orcaform.orca.neighbors import (
     build_grid,
     choose_cell_size,
+    processing_order,
     query_agent_neighbors,
     query_neighbors_range,
 )
@@ -198,9 +199,11 @@ def _all_neighbors(pos, nd, kmax, h):
     slots = np.empty((len(pos), k_cap), dtype=np.int64)
     dsq = np.empty((len(pos), k_cap))
     counts = np.empty(len(pos), dtype=np.int64)
-    query_neighbors_range(0, len(pos), nd, kmax, k_cap, *grid, slots, dsq, counts)
-    for s in range(len(pos)):
-        assert [int(order[t]) for t in slots[s, :counts[s]]] == result[order[s]]
+    visit = processing_order(grid[1], grid[2], grid[6], grid[7])
+    assert np.array_equal(np.sort(visit), np.arange(len(pos)))
+    query_neighbors_range(0, len(pos), visit, nd, kmax, k_cap, *grid, slots, dsq, counts)
+    for v, s in enumerate(visit):
+        assert [int(order[t]) for t in slots[v, :counts[v]]] == result[order[s]]
     return result
 
 
@@ -238,7 +241,8 @@ def test_choose_cell_size_shrinks_in_dense_crowds():
     h = choose_cell_size(pos, np.full(20000, 15.0), np.full(20000, 10, dtype=np.int64))
     assert 0.9 < h < 8.0
     sparse = rng.uniform(0.0, 1e4, (200, 2))
-    assert choose_cell_size(sparse, np.full(200, 15.0), np.full(200, 10, dtype=np.int64)) == 15.0
+    # Sparse (lists will not fill): larger cells, fewer of them to visit.
+    assert choose_cell_size(sparse, np.full(200, 15.0), np.full(200, 10, dtype=np.int64)) == 30.0
     assert choose_cell_size(pos, np.zeros(20000), np.full(20000, 10, dtype=np.int64)) == 0.0
 
 

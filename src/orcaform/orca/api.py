@@ -25,7 +25,7 @@ from ..config import KERNEL_FLAGS, PARALLEL_FLAGS
 from ..errors import InputError
 from .lines import agent_orca_line
 from .lp import linear_program2, linear_program3
-from .neighbors import build_grid, choose_cell_size, query_neighbors_range
+from .neighbors import build_grid, choose_cell_size, processing_order, query_neighbors_range
 from .obstacle_lines import obstacle_orca_lines
 from .obstacles import Obstacles
 
@@ -51,6 +51,7 @@ def _setup(positions, velocities, radius, neighbor_dist, max_neighbors):
     if h <= 0.0:
         h = 1.0
     order, sx, sy, scx, scy, bucket_start, params, iparams = build_grid(positions, h)
+    visit = processing_order(sx, sy, params, iparams)
     svx = np.empty(n)
     svy = np.empty(n)
     srad = np.empty(n)
@@ -62,18 +63,19 @@ def _setup(positions, velocities, radius, neighbor_dist, max_neighbors):
     k_cap = 0
     for i in range(n):
         k_cap = max(k_cap, min(max_neighbors[i], n - 1))
-    return order, sx, sy, scx, scy, bucket_start, params, iparams, svx, svy, srad, k_cap
+    return (order, sx, sy, scx, scy, bucket_start, params, iparams, visit, svx, svy, srad,
+            k_cap)
 
 
 @njit(**KERNEL_FLAGS)
 def _orca_chunk(
     c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
     time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params, iparams,
-    svx, svy, srad, k_cap,
+    visit, svx, svy, srad, k_cap,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
     ob_tree_right, stage, out,
 ):
-    """All the work for the agents in sorted slots ``[c * _CHUNK, (c + 1) * _CHUNK)``.
+    """All the work for the agents in sorted slots ``visit[c * _CHUNK:(c + 1) * _CHUNK]``.
 
     Allocates this chunk's scratch once (neighbour lists, ORCA lines, projected lines,
     obstacle scratch) and writes each agent's new velocity into its own row of ``out``.
@@ -81,8 +83,8 @@ def _orca_chunk(
     n = order.shape[0]
     m = ob_point.shape[0]
     k_buf = max(k_cap, 1)
-    s0 = c * _CHUNK
-    s1 = min(n, s0 + _CHUNK)
+    v0 = c * _CHUNK
+    v1 = min(n, v0 + _CHUNK)
     nbr_slot = np.empty((_CHUNK, k_buf), dtype=np.int64)
     nbr_dsq = np.empty((_CHUNK, k_buf))
     nbr_count = np.empty(_CHUNK, dtype=np.int64)
@@ -92,11 +94,12 @@ def _orca_chunk(
     ob_id = np.empty(max(m, 1), dtype=np.int64)
     ob_stack = np.empty(m + 1, dtype=np.int64)
     query_neighbors_range(
-        s0, s1, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
+        v0, v1, visit, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
         bucket_start, params, iparams, nbr_slot, nbr_dsq, nbr_count,
     )
-    for s in range(s0, s1):
-        row = s - s0
+    for v in range(v0, v1):
+        row = v - v0
+        s = visit[v]
         i = order[s]
         n_nbrs = nbr_count[row]
         if stage == 1:
@@ -165,15 +168,14 @@ def _orca_driver(
     n = positions.shape[0]
     if n == 0:
         return
-    order, sx, sy, scx, scy, bucket_start, params, iparams, svx, svy, srad, k_cap = _setup(
-        positions, velocities, radius, neighbor_dist, max_neighbors
-    )
+    (order, sx, sy, scx, scy, bucket_start, params, iparams, visit, svx, svy, srad,
+     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors)
     inv_time_step = 1.0 / time_step
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
             time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params,
-            iparams, svx, svy, srad, k_cap,
+            iparams, visit, svx, svy, srad, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
             ob_tree_right, stage, out,
         )
@@ -191,15 +193,14 @@ def _orca_driver_serial(
     n = positions.shape[0]
     if n == 0:
         return
-    order, sx, sy, scx, scy, bucket_start, params, iparams, svx, svy, srad, k_cap = _setup(
-        positions, velocities, radius, neighbor_dist, max_neighbors
-    )
+    (order, sx, sy, scx, scy, bucket_start, params, iparams, visit, svx, svy, srad,
+     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors)
     inv_time_step = 1.0 / time_step
     for c in range((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
             time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params,
-            iparams, svx, svy, srad, k_cap,
+            iparams, visit, svx, svy, srad, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
             ob_tree_right, stage, out,
         )

@@ -30,7 +30,8 @@ from numba import njit
 from ..config import KERNEL_FLAGS
 
 __all__ = [
-    "Grid", "build_grid", "choose_cell_size", "query_agent_neighbors", "query_neighbors_range",
+    "Grid", "build_grid", "choose_cell_size", "processing_order", "query_agent_neighbors",
+    "query_neighbors_range",
 ]
 
 # Odd 64-bit constants of the cell hash (a splitmix64-style finaliser): neighbouring cells
@@ -93,9 +94,10 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
     """Pick the grid cell size (m) for :func:`build_grid`.
 
     Starts from the median neighbour distance of the agents that search at all (over a
-    deterministic sample of about 8192 agents for large crowds) and shrinks it
-    while the crowd is so dense that the ``max_neighbors`` nearest agents lie well inside it
-    (then the search radius shrinks and smaller cells mean fewer candidates to scan).  The cell
+    deterministic sample of about 8192 agents for large crowds).  It is shrunk while the crowd
+    is so dense that the ``max_neighbors`` nearest agents lie well inside it (then the search
+    radius shrinks and smaller cells mean fewer candidates to scan), and doubled when the crowd
+    is so sparse that the neighbour lists will not fill (fewer cells to visit).  The cell
     is kept at least 1/16 of that median so that an agent with few neighbours never walks
     through very many empty cells, and large enough for the cell coordinates of the bounding
     box to stay below 2**30.
@@ -160,12 +162,17 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
         floor_h = min_h
 
     counts = np.empty(_bucket_count(n // stride + 1), dtype=np.int64)
-    for _ in range(4):
+    for it in range(4):
         if h <= floor_h:
             break
         q = _occupancy(positions, stride, x0, y0, 1.0 / h, counts)
         # About pi*q agents lie within distance h of an agent in a 2-D crowd.
         expected = math.pi * q
+        if it == 0 and expected < k_mean:
+            # Sparse: the lists will not fill, every query searches its whole neighbour
+            # distance, and then fewer, larger cells are cheaper (about 4 instead of 9).
+            h = min(2.0 * h, max(extent, h))
+            break
         if expected <= 2.0 * k_mean + 2.0:
             break
         factor = max(math.sqrt((k_mean + 1.0) / expected), 0.25)
@@ -262,19 +269,69 @@ def build_grid(positions, h):
 
 
 @njit(**KERNEL_FLAGS)
+def processing_order(sx, sy, params, iparams):
+    """Sorted slots in the order the agents should be processed (cache-friendly).
+
+    With row-major buckets the slot order itself is spatially coherent.  Hashed buckets are in
+    random spatial order, so consecutive queries would touch unrelated memory; there the slots
+    are counting-sorted by a coarse row-major grid of at most ``n`` cells, so that consecutive
+    agents are near each other and reuse the buckets already in cache.
+
+    Returns
+    -------
+    (n,) int64
+        A permutation of the slots ``0..n-1``.
+    """
+    n = sx.shape[0]
+    if iparams[2] == 0:
+        return np.arange(n)
+    x0 = params[0]
+    y0 = params[1]
+    x1 = sx.max()
+    y1 = sy.max()
+    hc = max(params[2], math.sqrt(max((x1 - x0) * (y1 - y0), 0.0) / n))
+    while True:
+        nxc = np.int64(math.floor((x1 - x0) / hc)) + 1
+        nyc = np.int64(math.floor((y1 - y0) / hc)) + 1
+        if nxc * nyc <= n + 64:
+            break
+        hc *= 1.5
+    inv = 1.0 / hc
+    key = np.empty(n, dtype=np.int64)
+    start = np.zeros(nxc * nyc + 1, dtype=np.int64)
+    for t in range(n):
+        kx = min(np.int64(math.floor((sx[t] - x0) * inv)), nxc - 1)
+        ky = min(np.int64(math.floor((sy[t] - y0) * inv)), nyc - 1)
+        k = ky * nxc + kx
+        key[t] = k
+        start[k + 1] += 1
+    for k in range(nxc * nyc):
+        start[k + 1] += start[k]
+    visit = np.empty(n, dtype=np.int64)
+    for t in range(n):
+        k = key[t]
+        visit[start[k]] = t
+        start[k] += 1
+    return visit
+
+
+@njit(**KERNEL_FLAGS)
 def query_neighbors_range(
-    s0, s1, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy, bucket_start,
+    v0, v1, visit, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy, bucket_start,
     params, iparams, nbr_slot, nbr_dsq, counts,
 ):
-    """Find the neighbours of the agents in sorted slots ``s0 <= s < s1``.
+    """Find the neighbours of the agents in sorted slots ``visit[v0:v1]``.
 
     One call serves a whole chunk of agents: a numba call that passes arrays costs reference
     count updates, too much to pay once per agent.
 
     Parameters
     ----------
-    s0, s1 : int
-        Range of sorted slots (the agent in slot ``s`` has id ``order[s]``).
+    v0, v1 : int
+        Range of positions in ``visit``.
+    visit : (n,) int64
+        Sorted slots in processing order (:func:`processing_order`); the agent in slot ``s``
+        has id ``order[s]``.
     neighbor_dist : (n,) float64
         Neighbour distance of each agent id (m); only squared distances strictly below its
         square count.
@@ -284,13 +341,13 @@ def query_neighbors_range(
         Cap on ``max_neighbors`` (the width of the output rows).
     order, sx, sy, scx, scy, bucket_start, params, iparams
         The grid from :func:`build_grid`.
-    nbr_slot : (>= s1 - s0, >= k_cap) int64
-        Output: row ``s - s0`` holds the sorted slots of the neighbours of slot ``s``, nearest
-        first (ties by agent id).
-    nbr_dsq : (>= s1 - s0, >= k_cap) float64
+    nbr_slot : (>= v1 - v0, >= k_cap) int64
+        Output: row ``v - v0`` holds the sorted slots of the neighbours of slot ``visit[v]``,
+        nearest first (ties by agent id).
+    nbr_dsq : (>= v1 - v0, >= k_cap) float64
         Output: their squared distances (m^2).
-    counts : (>= s1 - s0,) int64
-        Output: the number of neighbours of each slot.
+    counts : (>= v1 - v0,) int64
+        Output: the number of neighbours of each.
     """
     x0 = params[0]
     y0 = params[1]
@@ -300,8 +357,9 @@ def query_neighbors_range(
     hashed = iparams[2] != 0
     mask = _bucket_count(sx.shape[0]) - 1 if hashed else 0
     slack = _SLACK * h
-    for s in range(s0, s1):
-        row = s - s0
+    for v in range(v0, v1):
+        row = v - v0
+        s = visit[v]
         i = order[s]
         range_sq = neighbor_dist[i] * neighbor_dist[i]
         max_nbrs = min(max_neighbors[i], k_cap)
@@ -420,6 +478,7 @@ def query_agent_neighbors(s, range_sq, max_nbrs, grid):
     slots = np.empty((1, k), dtype=np.int64)
     dsq = np.empty((1, k))
     counts = np.empty(1, dtype=np.int64)
-    query_neighbors_range(s, s + 1, nd, km, k, *grid, slots, dsq, counts)
+    visit = np.array([s], dtype=np.int64)
+    query_neighbors_range(0, 1, visit, nd, km, k, *grid, slots, dsq, counts)
     c = int(counts[0])
     return order[slots[0, :c]], dsq[0, :c]
