@@ -41,7 +41,7 @@ _HASH_M = np.uint64(0xBF58476D1CE4E5B9)
 # Above this many cells per agent the bounding-box grid is replaced by a hash table.
 _DENSE_CELLS_PER_AGENT = 4
 # choose_cell_size looks at about this many agents.
-_SAMPLE = 8192
+_SAMPLE = 32768
 # Relative slack in the cell-rectangle bounds: a point's cell comes from a rounded division,
 # so it may sit a few ulps outside its nominal rectangle.  Never prune on that margin.
 _SLACK = 1e-6
@@ -94,7 +94,7 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
     """Pick the grid cell size (m) for :func:`build_grid`.
 
     Starts from the median neighbour distance of the agents that search at all (over a
-    deterministic sample of about 8192 agents for large crowds).  It is shrunk while the crowd
+    deterministic sample of about 32768 agents for large crowds).  It is shrunk while the crowd
     is so dense that the ``max_neighbors`` nearest agents lie well inside it (then the search
     radius shrinks and smaller cells mean fewer candidates to scan), and doubled when the crowd
     is so sparse that the neighbour lists will not fill (fewer cells to visit).  The cell
@@ -419,7 +419,7 @@ def query_neighbors_range(
                         d = dx * dx + dy * dy
                         if d > cur_sq:
                             continue
-                        tid = order[t]
+                        # (The agent id is only needed to break exact distance ties.)
                         if count < max_nbrs:
                             if not d < range_sq:
                                 continue
@@ -427,14 +427,15 @@ def query_neighbors_range(
                             count += 1
                         else:
                             last_d = nbr_dsq[row, max_nbrs - 1]
-                            if not (d < last_d
-                                    or (d == last_d and tid < order[nbr_slot[row, max_nbrs - 1]])):
+                            if not (d < last_d or (
+                                    d == last_d
+                                    and order[t] < order[nbr_slot[row, max_nbrs - 1]])):
                                 continue
                             pos = max_nbrs - 1
                         # Insertion sort by (squared distance, agent id).
                         while pos > 0:
                             pd = nbr_dsq[row, pos - 1]
-                            if d < pd or (d == pd and tid < order[nbr_slot[row, pos - 1]]):
+                            if d < pd or (d == pd and order[t] < order[nbr_slot[row, pos - 1]]):
                                 nbr_dsq[row, pos] = pd
                                 nbr_slot[row, pos] = nbr_slot[row, pos - 1]
                                 pos -= 1
