@@ -655,12 +655,10 @@ def _base_agents(spec: SweepSpec) -> tuple[np.ndarray | None, float]:
     """The base scenario's initial positions ``(n, 2)`` and largest radius (metres)."""
     from .scenario import load_scenario  # lazy: keeps the spec layer importable on its own
 
-    scenario = load_scenario(spec.base, spec.fixed or None)
-    agents = getattr(scenario, "agents", scenario)
-    pos = getattr(agents, "positions", None)
-    radius = getattr(agents, "radius", 0.0)
-    positions = None if pos is None else np.asarray(pos, dtype=np.float64).reshape(-1, 2)
-    return positions, float(np.max(np.asarray(radius, dtype=np.float64)))
+    agents = load_scenario(spec.base, spec.fixed or None).agents
+    positions = np.asarray(agents.positions, dtype=np.float64).reshape(-1, 2)
+    radius = np.asarray(agents.radius, dtype=np.float64)
+    return positions, float(radius.max()) if radius.size else 0.0
 
 
 def validate_against_base(spec: SweepSpec) -> None:
