@@ -450,7 +450,8 @@ def test_existing_cluster_by_address(reference, tmp_path, log_dir):
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=None, silence_logs=logging.CRITICAL) as cluster:
         outcome = run_sweep(spec, tmp_path / "out", scheduler=cluster.scheduler_address,
-                            runner=fake_runner, warm_up=fake_warm_up, plots=False)
+                            runner=fake_runner, warm_up=fake_warm_up, plots=False,
+                            chunk_size=5)  # 5 cases per task: 3 tasks
         assert len(cluster.workers) == 1  # left running for its owner
     pd.testing.assert_frame_equal(stable(outcome.table), stable(ref.table))
     assert len(pids(log_dir, "warm")) == 1 and set(pids(log_dir, "run")) == set(
