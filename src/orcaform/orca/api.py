@@ -388,10 +388,21 @@ def compute_velocities(
 def _run(args: tuple, stage: int) -> np.ndarray:
     pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, obstacles = args
     out = np.empty_like(pos)
-    serial = pos.shape[0] < _PARALLEL_MIN_AGENTS or numba.get_num_threads() == 1
-    driver = _orca_driver_serial if serial else _orca_driver
-    driver(
-        pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
-        stage, out,
-    )
+    if pos.shape[0] < _PARALLEL_MIN_AGENTS or numba.get_num_threads() == 1:
+        _orca_driver_serial(
+            pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
+            stage, out,
+        )
+        return out
+    # Hand out the chunks dynamically: a thread that the OS preempts (a busy machine) then
+    # does not hold up the others; the answer does not depend on the schedule.
+    before = numba.get_parallel_chunksize()
+    numba.set_parallel_chunksize(1)
+    try:
+        _orca_driver(
+            pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
+            stage, out,
+        )
+    finally:
+        numba.set_parallel_chunksize(before)
     return out
