@@ -89,7 +89,7 @@ def fake_runner(base: str, overrides: dict) -> dict:
 
 
 def slow_runner(base: str, overrides: dict) -> dict:
-    time.sleep(0.12)
+    time.sleep(0.25)  # long enough that SIGINT lands mid-sweep even on a busy machine
     return fake_runner(base, overrides)
 
 
