@@ -458,7 +458,10 @@ def test_existing_cluster_by_address(reference, tmp_path, log_dir):
         pids(log_dir, "warm"))
 
 
-def test_sigint_then_resume_gives_the_uninterrupted_table(reference, tmp_path, log_dir):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
+def test_interrupt_then_resume_gives_the_uninterrupted_table(reference, tmp_path, log_dir, sig):
+    """SIGINT: finished rows are flushed, exit 130.  SIGKILL of the client (no chance to
+    flush): the rows persisted so far survive, the workers go away, the rest is rerun."""
     spec, ref = reference
     out = tmp_path / "out"
     script = tmp_path / "run.py"
@@ -482,12 +485,12 @@ def test_sigint_then_resume_gives_the_uninterrupted_table(reference, tmp_path, l
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "no rows persisted in time"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, err
+    assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
     assert "Traceback" not in err
     persisted = {r["run_id"] for r in _read_parts(out)}
     assert 4 <= len(persisted) < 12
