@@ -1445,6 +1445,8 @@ def cli_sweep(args: argparse.Namespace) -> int:
             workers=workers,
             scheduler=getattr(args, "scheduler", None),
             progress=not getattr(args, "no_progress", False),
+            # not in the parser yet; a ``--retry-errors`` flag would set it
+            retry_errors=bool(getattr(args, "retry_errors", False)),
         )
     except KeyboardInterrupt:
         persisted = len(_select_rows(_read_parts(Path(out)), {c.run_id for c in plan_sweep(spec)},
