@@ -65,6 +65,8 @@ def test_paper2_with_orca_crosses_at_the_start_without_overlap():
     late = np.hypot(*np.moveaxis(res.formation_error[res.time > 100.0], -1, 0))
     assert late.max() < 1.1 * bound  # tracking: only the O(dt) residual remains
     assert m["formation_error_max"] < 1.1 * bound
+    # the claim, at the shipped step: below 1e-3 m at the end and throughout t > 100 s
+    assert m["formation_error_max"] < 1e-3 and late.max() < 1e-3
     assert not m["deadlock"]
 
 
