@@ -197,3 +197,12 @@ def test_console_entry_point_and_module():
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "unknown scenario" in proc.stderr
+
+
+def test_sweep_parser_passes_retry_errors_to_cli_sweep():
+    from orcaform.cli import _build_parser
+
+    args = _build_parser().parse_args(["sweep", "x.toml", "--retry-errors", "--workers", "1"])
+    assert args.retry_errors is True and args.workers == 1
+    args = _build_parser().parse_args(["sweep", "x.toml"])
+    assert args.retry_errors is False and args.workers == 2

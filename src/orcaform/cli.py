@@ -100,6 +100,8 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scheduler", metavar="ADDRESS", help="connect to this Dask scheduler")
     s.add_argument("--out", metavar="DIR", help="output folder (default: sweep-NAME)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--retry-errors", action="store_true",
+                   help="run again the runs that failed last time (default: keep their rows)")
     s.set_defaults(handler=_cmd_sweep)
     return p
 
