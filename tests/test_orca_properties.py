@@ -235,6 +235,24 @@ def test_grid_neighbors_match_brute_force(seed, n, layout, h):
         assert got[i] == naive_neighbors(pos, i, nd[i], kmax[i]), i
 
 
+def test_huge_neighbor_distance_in_a_sparse_world_is_fast_and_exact():
+    # Two tight clusters 1e6 apart (a hashed grid with about 1e12 cells in its box), lists
+    # that never fill and a neighbour distance that spans everything: the query must not walk
+    # the empty cells (it would take hours) and must still find every agent.
+    rng = np.random.default_rng(2)
+    pos = np.vstack([rng.normal(0.0, 0.5, (30, 2)), rng.normal(1e6, 0.5, (30, 2))])
+    nd = np.full(60, 3.0)
+    nd[57:] = 5e6  # three agents of the second cluster look at everything
+    kmax = np.full(60, 100)
+    h = choose_cell_size(pos, nd, kmax)
+    grid = build_grid(pos, h)
+    assert grid[7][2] == 1  # hashed
+    got = _all_neighbors(pos, nd, kmax, h)
+    for i in range(60):
+        assert got[i] == naive_neighbors(pos, i, nd[i], kmax[i])
+    assert len(got[59]) == 59
+
+
 def test_choose_cell_size_shrinks_in_dense_crowds():
     rng = np.random.default_rng(0)
     pos = rng.uniform(0.0, 100.0, (20000, 2))  # about 2 agents per unit area

@@ -355,7 +355,8 @@ def query_neighbors_range(
     nx = iparams[0]
     ny = iparams[1]
     hashed = iparams[2] != 0
-    mask = _bucket_count(sx.shape[0]) - 1 if hashed else 0
+    n_agents = sx.shape[0]
+    mask = _bucket_count(n_agents) - 1 if hashed else 0
     slack = _SLACK * h
     for v in range(v0, v1):
         row = v - v0
@@ -376,6 +377,15 @@ def query_neighbors_range(
         fy = qy - (y0 + cy * h)
         edge = min(min(fx, h - fx), min(fy, h - fy))
         max_ring = max(max(cx, nx - 1 - cx), max(cy, ny - 1 - cy))
+        # A hashed grid can hold far more cells than agents; an agent whose search disc covers
+        # more cells than that (a huge neighbour distance and too few agents to fill its list)
+        # scans every agent once instead of walking through empty cells.
+        brute = False
+        if hashed:
+            rings = min(math.sqrt(range_sq) / h + 2.0, float(max_ring))
+            if (2.0 * rings + 1.0) ** 2 > 4.0 * n_agents:
+                brute = True
+                max_ring = 0
 
         count = 0
         # The current search radius (squared): the agent's own neighbour distance until the
@@ -405,14 +415,20 @@ def query_neighbors_range(
                     gap_x = max(max(lo_x - qx, qx - (lo_x + h)) - slack, 0.0)
                     if gap_x * gap_x + gap_y_sq > cur_sq:
                         continue
-                    if hashed:
-                        b = _hash_bucket(gx, gy, mask)
+                    if brute:
+                        t_lo = 0
+                        t_hi = n_agents
                     else:
-                        b = gy * nx + gx
-                    for t in range(bucket_start[b], bucket_start[b + 1]):
+                        if hashed:
+                            b = _hash_bucket(gx, gy, mask)
+                        else:
+                            b = gy * nx + gx
+                        t_lo = bucket_start[b]
+                        t_hi = bucket_start[b + 1]
+                    for t in range(t_lo, t_hi):
                         if t == s:
                             continue
-                        if hashed and (scx[t] != gx or scy[t] != gy):
+                        if hashed and not brute and (scx[t] != gx or scy[t] != gy):
                             continue
                         dx = qx - sx[t]
                         dy = qy - sy[t]
