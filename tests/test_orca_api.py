@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from orcaform.errors import InputError
-from orcaform.orca import Obstacles, compute_velocities
+from orcaform.orca import Obstacles, VelocitySolver, compute_velocities
 
 N = 4
 
@@ -112,3 +112,19 @@ def test_zero_max_speed_and_zero_neighbours():
 
 def test_empty_obstacles_equal_none():
     assert np.array_equal(_call(obstacles=Obstacles.empty()), _call(obstacles=None))
+
+
+def test_velocity_solver_equals_compute_velocities_and_validates():
+    kw = _good()
+    pos, vel, pref = kw.pop("positions"), kw.pop("velocities"), kw.pop("pref_velocities")
+    kw["obstacles"] = Obstacles([[(5.0, 5.0), (6.0, 5.0), (6.0, 6.0)]])
+    solver = VelocitySolver(N, **kw)
+    assert np.array_equal(solver(pos, vel, pref), compute_velocities(pos, vel, pref, **kw))
+    with pytest.raises(InputError, match="velocities"):
+        solver(pos, np.zeros((N + 1, 2)), pref)
+    with pytest.raises(InputError, match="positions"):
+        solver(np.full((N, 2), np.nan), vel, pref)
+    with pytest.raises(InputError, match="radius"):
+        VelocitySolver(N, **{**kw, "radius": -1.0})
+    with pytest.raises(InputError, match="n must be"):
+        VelocitySolver(-1, **kw)

@@ -5,8 +5,8 @@ Knows nothing about formations: it maps preferred velocities to collision-free o
 
 from __future__ import annotations
 
-from .api import compute_velocities
+from .api import VelocitySolver, compute_velocities
 from .obstacles import Obstacles
 from .simulator import Simulator
 
-__all__ = ["Obstacles", "Simulator", "compute_velocities"]
+__all__ = ["Obstacles", "Simulator", "VelocitySolver", "compute_velocities"]

@@ -29,7 +29,9 @@ from .neighbors import build_grid, choose_cell_size, processing_order, query_nei
 from .obstacle_lines import obstacle_orca_lines
 from .obstacles import Obstacles
 
-__all__ = ["compute_velocities", "STAGE_NEIGHBORS", "STAGE_LINES", "STAGE_FULL"]
+__all__ = [
+    "STAGE_FULL", "STAGE_LINES", "STAGE_NEIGHBORS", "VelocitySolver", "compute_velocities",
+]
 
 #: Stages of :func:`_orca_driver` (for profiling: stop after the neighbour search, after the
 #: ORCA lines, or run everything).
@@ -406,3 +408,64 @@ def _run(args: tuple, stage: int) -> np.ndarray:
     finally:
         numba.set_parallel_chunksize(before)
     return out
+
+
+class VelocitySolver:
+    """``compute_velocities`` with the parameters validated once, for repeated calls.
+
+    For small crowds stepped many times (a formation of a few agents), validating the six
+    per-agent parameters costs more than the ORCA step itself; a solver checks them once and
+    then only checks the state arrays on each call.  Same results as
+    :func:`compute_velocities` with the same arguments.
+
+    Parameters
+    ----------
+    n : int
+        Number of agents.
+    time_step, radius, max_speed, neighbor_dist, max_neighbors, time_horizon,
+    time_horizon_obst, obstacles
+        As for :func:`compute_velocities`.
+
+    Examples
+    --------
+    >>> solver = VelocitySolver(2, time_step=0.25, radius=0.5, max_speed=1.0,
+    ...                         neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0,
+    ...                         time_horizon_obst=5.0)
+    >>> p = np.array([[-2.0, 0.0], [2.0, 0.0]])
+    >>> pref = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    >>> bool(np.array_equal(solver(p, pref, pref), compute_velocities(
+    ...     p, pref, pref, time_step=0.25, radius=0.5, max_speed=1.0, neighbor_dist=10.0,
+    ...     max_neighbors=10, time_horizon=5.0, time_horizon_obst=5.0)))
+    True
+    """
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        time_step: float,
+        radius: ArrayLike,
+        max_speed: ArrayLike,
+        neighbor_dist: ArrayLike,
+        max_neighbors: ArrayLike,
+        time_horizon: ArrayLike,
+        time_horizon_obst: ArrayLike,
+        obstacles: Obstacles | None = None,
+    ):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise InputError(f"n must be a non-negative integer, got {n!r}")
+        self.n = int(n)
+        zeros = np.zeros((self.n, 2))
+        args = _prepare(zeros, zeros, zeros, time_step, radius, max_speed, neighbor_dist,
+                        max_neighbors, time_horizon, time_horizon_obst, obstacles)
+        self._params = args[3:]
+
+    def __call__(
+        self, positions: ArrayLike, velocities: ArrayLike, pref_velocities: ArrayLike
+    ) -> np.ndarray:
+        """New velocities ``(n, 2)`` for this state (see :func:`compute_velocities`)."""
+        pos = _state_array(positions, "positions", self.n)
+        vel = _state_array(velocities, "velocities", self.n)
+        pref = _state_array(pref_velocities, "pref_velocities", self.n)
+        return _run((pos, vel, pref, *self._params), STAGE_FULL)
+
