@@ -80,8 +80,9 @@ def test_change_after_the_end_is_dropped():
 
 
 def test_record_every_keeps_first_and_last():
-    full = Simulation(load_scenario("paper-2", {"duration": 10.0})).run()
-    sub = Simulation(load_scenario("paper-2", {"duration": 10.0, "record_every": 7})).run()
+    over = {"duration": 10.0, "dt": 0.05}  # 200 steps
+    full = Simulation(load_scenario("paper-2", over)).run()
+    sub = Simulation(load_scenario("paper-2", {**over, "record_every": 7})).run()
     np.testing.assert_array_equal(sub.step, list(range(0, 200, 7)) + [200])
     np.testing.assert_array_equal(sub.positions, full.positions[sub.step])
     np.testing.assert_array_equal(sub.offsets, full.offsets[sub.step])
