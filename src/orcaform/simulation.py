@@ -237,24 +237,18 @@ def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.nd
     from .orca import api
 
     a = scenario.agents
-    params = {
-        "time_step": scenario.dt,
-        "radius": a.radius,
-        "max_speed": a.max_speed,
-        "neighbor_dist": a.neighbor_dist,
-        "max_neighbors": a.max_neighbors,
-        "time_horizon": a.time_horizon,
-        "time_horizon_obst": a.time_horizon_obst,
-        "obstacles": scenario.obstacle_set(),
-    }
-    # The ORCA module offers no pre-validated entry point; its validation costs about half
-    # of a four-agent step, which is still well under a millisecond.
-    compute = api.compute_velocities
-
-    def step(p: np.ndarray, v: np.ndarray, vp: np.ndarray) -> np.ndarray:
-        return compute(p, v, vp, **params)
-
-    return step
+    # Parameters are validated once here; each step only checks the state arrays.
+    return api.VelocitySolver(
+        np.asarray(a.positions).shape[0],
+        time_step=scenario.dt,
+        radius=a.radius,
+        max_speed=a.max_speed,
+        neighbor_dist=a.neighbor_dist,
+        max_neighbors=a.max_neighbors,
+        time_horizon=a.time_horizon,
+        time_horizon_obst=a.time_horizon_obst,
+        obstacles=scenario.obstacle_set(),
+    )
 
 
 class Simulation:
