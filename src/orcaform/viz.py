@@ -15,7 +15,6 @@ touches global pyplot state, so it works the same in scripts, tests and notebook
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +24,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from .errors import InputError
-from .io import _UMASK
+from .io import atomic_path
 
 if TYPE_CHECKING:  # pragma: no cover
     from .simulation import SimulationResult
@@ -384,17 +383,6 @@ def animate(
 
     anim = FuncAnimation(fig, update, frames=len(frames), blit=False)
     writer = PillowWriter(fps=fps) if suffix == ".gif" else FFMpegWriter(fps=fps)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=suffix, dir=dest.parent)
-    os.close(fd)
-    try:
+    with atomic_path(dest, suffix=suffix) as tmp:
         anim.save(tmp, writer=writer, dpi=dpi)
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, dest)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
     return dest
