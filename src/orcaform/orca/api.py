@@ -52,7 +52,7 @@ def _setup(positions, velocities, radius, neighbor_dist, max_neighbors):
     h = choose_cell_size(positions, neighbor_dist, max_neighbors)
     if h <= 0.0:
         h = 1.0
-    order, sx, sy, scx, scy, bucket_start, params, iparams = build_grid(positions, h)
+    order, sx, sy, scx, scy, cell_start, params, iparams, table = build_grid(positions, h)
     visit = processing_order(sx, sy, params, iparams)
     svx = np.empty(n)
     svy = np.empty(n)
@@ -65,15 +65,15 @@ def _setup(positions, velocities, radius, neighbor_dist, max_neighbors):
     k_cap = 0
     for i in range(n):
         k_cap = max(k_cap, min(max_neighbors[i], n - 1))
-    return (order, sx, sy, scx, scy, bucket_start, params, iparams, visit, svx, svy, srad,
-            k_cap)
+    return (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy,
+            srad, k_cap)
 
 
 @njit(**KERNEL_FLAGS)
 def _orca_chunk(
     c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
-    time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params, iparams,
-    visit, svx, svy, srad, k_cap,
+    time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams,
+    table, visit, svx, svy, srad, k_cap,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
     ob_tree_right, stage, out,
 ):
@@ -97,7 +97,7 @@ def _orca_chunk(
     ob_stack = np.empty(m + 1, dtype=np.int64)
     query_neighbors_range(
         v0, v1, visit, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
-        bucket_start, params, iparams, nbr_slot, nbr_dsq, nbr_count,
+        cell_start, params, iparams, table, nbr_slot, nbr_dsq, nbr_count,
     )
     for v in range(v0, v1):
         row = v - v0
@@ -170,14 +170,14 @@ def _orca_driver(
     n = positions.shape[0]
     if n == 0:
         return
-    (order, sx, sy, scx, scy, bucket_start, params, iparams, visit, svx, svy, srad,
+    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy, srad,
      k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors)
     inv_time_step = 1.0 / time_step
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
-            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params,
-            iparams, visit, svx, svy, srad, k_cap,
+            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, cell_start, params,
+            iparams, table, visit, svx, svy, srad, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
             ob_tree_right, stage, out,
         )
@@ -195,14 +195,14 @@ def _orca_driver_serial(
     n = positions.shape[0]
     if n == 0:
         return
-    (order, sx, sy, scx, scy, bucket_start, params, iparams, visit, svx, svy, srad,
+    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy, srad,
      k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors)
     inv_time_step = 1.0 / time_step
     for c in range((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
-            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, bucket_start, params,
-            iparams, visit, svx, svy, srad, k_cap,
+            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, cell_start, params,
+            iparams, table, visit, svx, svy, srad, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
             ob_tree_right, stage, out,
         )

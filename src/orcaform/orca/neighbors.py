@@ -183,17 +183,20 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
 class Grid:
     """Documentation of the grid tuple returned by :func:`build_grid` (not instantiated).
 
-    ``(order, sx, sy, scx, scy, bucket_start, params, iparams)`` where ``order[s]`` is the agent
-    id stored at sorted slot ``s``; ``sx, sy`` the sorted positions; ``scx, scy`` their integer
-    cell coordinates; ``bucket_start`` (B+1,) the start of each bucket in sorted order;
+    ``(order, sx, sy, scx, scy, cell_start, params, iparams, table)`` where ``order[s]`` is
+    the agent id stored at sorted slot ``s``; ``sx, sy`` the sorted positions; ``scx, scy``
+    their integer cell coordinates; ``cell_start`` (C+1,) the first slot of each cell (row-major
+    cell index on a dense grid, the cell's index from ``table`` on a hashed one);
     ``params = (x0, y0, h)`` the lower-left corner and the cell size; ``iparams =
-    (nx, ny, hashed)`` the number of cells along x and y and 1 when buckets are hashed.
+    (nx, ny, hashed)`` the number of cells along x and y and 1 when cells are hashed;
+    ``table`` (P, 2) the hash table of the occupied cells (see :func:`_sort_hashed`; a dummy
+    row on a dense grid).
     """
 
 
 @njit(**KERNEL_FLAGS)
 def build_grid(positions, h):
-    """Counting-sort the agents into grid buckets.
+    """Counting-sort the agents into grid cells.
 
     Parameters
     ----------
@@ -229,29 +232,10 @@ def build_grid(positions, h):
 
     hashed = nx * ny > _DENSE_CELLS_PER_AGENT * n + 64 or nx > 2**31 or ny > 2**31
     if hashed:
-        n_buckets = _bucket_count(n)
-        mask = n_buckets - 1
+        order, cell_start, table = _sort_hashed(cx, cy)
     else:
-        n_buckets = nx * ny
-        mask = 0
-    bucket = np.empty(n, dtype=np.int64)
-    bucket_start = np.zeros(n_buckets + 1, dtype=np.int64)
-    for i in range(n):
-        if hashed:
-            b = _hash_bucket(cx[i], cy[i], mask)
-        else:
-            b = cy[i] * nx + cx[i]
-        bucket[i] = b
-        bucket_start[b + 1] += 1
-    for b in range(n_buckets):
-        bucket_start[b + 1] += bucket_start[b]
-
-    fill = bucket_start[:-1].copy()
-    order = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        b = bucket[i]
-        order[fill[b]] = i
-        fill[b] += 1
+        order, cell_start = _sort_dense(cx, cy, nx, ny)
+        table = np.full((1, 2), -1, dtype=np.int64)
 
     sx = np.empty(n)
     sy = np.empty(n)
@@ -265,60 +249,176 @@ def build_grid(positions, h):
         scy[s] = cy[i]
     params = np.array([x0, y0, h])
     iparams = np.array([nx, ny, 1 if hashed else 0], dtype=np.int64)
-    return order, sx, sy, scx, scy, bucket_start, params, iparams
+    return order, sx, sy, scx, scy, cell_start, params, iparams, table
+
+
+@njit(**KERNEL_FLAGS)
+def _sort_dense(cx, cy, nx, ny):
+    """Counting sort of the agents by row-major cell index: ``(order, cell_start)``."""
+    n = cx.shape[0]
+    n_cells = nx * ny
+    cell = np.empty(n, dtype=np.int64)
+    cell_start = np.zeros(n_cells + 1, dtype=np.int64)
+    for i in range(n):
+        b = cy[i] * nx + cx[i]
+        cell[i] = b
+        cell_start[b + 1] += 1
+    for b in range(n_cells):
+        cell_start[b + 1] += cell_start[b]
+    fill = cell_start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        b = cell[i]
+        order[fill[b]] = i
+        fill[b] += 1
+    return order, cell_start
+
+
+@njit(**KERNEL_FLAGS)
+def _find_cell(gx, gy, table):
+    """Index (in sorted cell order) of the occupied cell ``(gx, gy)``, or -1 (linear probing
+    in the open-addressing ``table`` of :func:`_sort_hashed`)."""
+    mask = table.shape[0] - 1
+    key = (gx << 32) | gy
+    b = _hash_bucket(gx, gy, mask)
+    while True:
+        k = table[b, 0]
+        if k == key:
+            return table[b, 1]
+        if k < 0:
+            return -1
+        b = (b + 1) & mask
+
+
+@njit(**KERNEL_FLAGS)
+def _sort_hashed(cx, cy):
+    """Sort the agents by occupied cell, the cells in a spatially coherent order.
+
+    Every occupied cell gets an entry in an open-addressing hash table (power-of-two size
+    >= 2n, linear probing, key ``cx << 32 | cy``).  The cells are then ordered by a coarse
+    row-major grid of tiles of ``T x T`` cells (at most about one tile per occupied cell) and
+    row-major within a tile, and the agents are counting-sorted by that cell order (by id
+    within a cell).  So a cell's agents are contiguous, neighbouring cells are close in
+    memory, and processing the agents in sorted order is cache-friendly.
+
+    Returns
+    -------
+    order : (n,) int64
+        Agent id of each sorted slot.
+    cell_start : (C+1,) int64
+        Slots of cell ``c`` (in sorted cell order) are ``cell_start[c]:cell_start[c+1]``.
+    table : (P, 2) int64
+        Hash table rows ``(key, c)``; key -1 marks an empty row.
+    """
+    n = cx.shape[0]
+    size = _bucket_count(n)
+    mask = size - 1
+    table = np.full((size, 2), -1, dtype=np.int64)
+    cell_of = np.empty(n, dtype=np.int64)
+    first_x = np.empty(n, dtype=np.int64)
+    first_y = np.empty(n, dtype=np.int64)
+    count = np.zeros(n, dtype=np.int64)
+    n_cells = 0
+    last_key = -1
+    c = -1
+    for i in range(n):
+        gx = cx[i]
+        gy = cy[i]
+        key = (gx << 32) | gy
+        if key != last_key:
+            # (Consecutive ids often share a cell: skip the probe then.)
+            b = _hash_bucket(gx, gy, mask)
+            while True:
+                k = table[b, 0]
+                if k == key:
+                    c = table[b, 1]
+                    break
+                if k < 0:
+                    c = n_cells
+                    n_cells += 1
+                    table[b, 0] = key
+                    table[b, 1] = c
+                    first_x[c] = gx
+                    first_y[c] = gy
+                    break
+                b = (b + 1) & mask
+            last_key = key
+        cell_of[i] = c
+        count[c] += 1
+
+    # Tiles: grow the tile side until there are at most about as many tiles as cells.
+    x_hi = 0
+    y_hi = 0
+    for c in range(n_cells):
+        x_hi = max(x_hi, first_x[c])
+        y_hi = max(y_hi, first_y[c])
+    side = 1
+    while (x_hi // side + 1) * (y_hi // side + 1) > n_cells + 64:
+        side *= 2
+    ntx = x_hi // side + 1
+    n_tiles = ntx * (y_hi // side + 1)
+    # Two stable counting sorts: by position within the tile (when that is cheap), then by
+    # tile.
+    perm = np.arange(n_cells)
+    if side * side <= 4 * n_cells + 64:
+        start = np.zeros(side * side + 1, dtype=np.int64)
+        for c in range(n_cells):
+            start[(first_y[c] % side) * side + first_x[c] % side + 1] += 1
+        for k in range(side * side):
+            start[k + 1] += start[k]
+        for c in range(n_cells):
+            k = (first_y[c] % side) * side + first_x[c] % side
+            perm[start[k]] = c
+            start[k] += 1
+    start = np.zeros(n_tiles + 1, dtype=np.int64)
+    for c in range(n_cells):
+        start[(first_y[c] // side) * ntx + first_x[c] // side + 1] += 1
+    for k in range(n_tiles):
+        start[k + 1] += start[k]
+    rank = np.empty(n_cells, dtype=np.int64)
+    for j in range(n_cells):
+        c = perm[j]
+        k = (first_y[c] // side) * ntx + first_x[c] // side
+        rank[c] = start[k]
+        start[k] += 1
+
+    cell_start = np.zeros(n_cells + 1, dtype=np.int64)
+    for c in range(n_cells):
+        cell_start[rank[c] + 1] = count[c]
+    for r in range(n_cells):
+        cell_start[r + 1] += cell_start[r]
+    for b in range(size):
+        if table[b, 0] >= 0:
+            table[b, 1] = rank[table[b, 1]]
+    fill = cell_start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        r = rank[cell_of[i]]
+        order[fill[r]] = i
+        fill[r] += 1
+    return order, cell_start, table
 
 
 @njit(**KERNEL_FLAGS)
 def processing_order(sx, sy, params, iparams):
     """Sorted slots in the order the agents should be processed (cache-friendly).
 
-    With row-major buckets the slot order itself is spatially coherent.  Hashed buckets are in
-    random spatial order, so consecutive queries would touch unrelated memory; there the slots
-    are counting-sorted by a coarse row-major grid of at most ``n`` cells, so that consecutive
-    agents are near each other and reuse the buckets already in cache.
+    :func:`build_grid` already stores the agents in a spatially coherent order (row-major
+    cells, or tiles of hashed cells), so consecutive slots are near each other and reuse the
+    cells already in cache: this is the identity.
 
     Returns
     -------
     (n,) int64
         A permutation of the slots ``0..n-1``.
     """
-    n = sx.shape[0]
-    if iparams[2] == 0:
-        return np.arange(n)
-    x0 = params[0]
-    y0 = params[1]
-    x1 = sx.max()
-    y1 = sy.max()
-    hc = max(params[2], math.sqrt(max((x1 - x0) * (y1 - y0), 0.0) / n))
-    while True:
-        nxc = np.int64(math.floor((x1 - x0) / hc)) + 1
-        nyc = np.int64(math.floor((y1 - y0) / hc)) + 1
-        if nxc * nyc <= n + 64:
-            break
-        hc *= 1.5
-    inv = 1.0 / hc
-    key = np.empty(n, dtype=np.int64)
-    start = np.zeros(nxc * nyc + 1, dtype=np.int64)
-    for t in range(n):
-        kx = min(np.int64(math.floor((sx[t] - x0) * inv)), nxc - 1)
-        ky = min(np.int64(math.floor((sy[t] - y0) * inv)), nyc - 1)
-        k = ky * nxc + kx
-        key[t] = k
-        start[k + 1] += 1
-    for k in range(nxc * nyc):
-        start[k + 1] += start[k]
-    visit = np.empty(n, dtype=np.int64)
-    for t in range(n):
-        k = key[t]
-        visit[start[k]] = t
-        start[k] += 1
-    return visit
+    return np.arange(sx.shape[0])
 
 
 @njit(**KERNEL_FLAGS)
 def query_neighbors_range(
-    v0, v1, visit, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy, bucket_start,
-    params, iparams, nbr_slot, nbr_dsq, counts,
+    v0, v1, visit, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy, cell_start,
+    params, iparams, table, nbr_slot, nbr_dsq, counts,
 ):
     """Find the neighbours of the agents in sorted slots ``visit[v0:v1]``.
 
@@ -339,7 +439,7 @@ def query_neighbors_range(
         At most this many neighbours per agent id.
     k_cap : int
         Cap on ``max_neighbors`` (the width of the output rows).
-    order, sx, sy, scx, scy, bucket_start, params, iparams
+    order, sx, sy, scx, scy, cell_start, params, iparams, table
         The grid from :func:`build_grid`.
     nbr_slot : (>= v1 - v0, >= k_cap) int64
         Output: row ``v - v0`` holds the sorted slots of the neighbours of slot ``visit[v]``,
@@ -356,7 +456,6 @@ def query_neighbors_range(
     ny = iparams[1]
     hashed = iparams[2] != 0
     n_agents = sx.shape[0]
-    mask = _bucket_count(n_agents) - 1 if hashed else 0
     slack = _SLACK * h
     for v in range(v0, v1):
         row = v - v0
@@ -420,15 +519,15 @@ def query_neighbors_range(
                         t_hi = n_agents
                     else:
                         if hashed:
-                            b = _hash_bucket(gx, gy, mask)
+                            b = _find_cell(gx, gy, table)
+                            if b < 0:
+                                continue
                         else:
                             b = gy * nx + gx
-                        t_lo = bucket_start[b]
-                        t_hi = bucket_start[b + 1]
+                        t_lo = cell_start[b]
+                        t_hi = cell_start[b + 1]
                     for t in range(t_lo, t_hi):
                         if t == s:
-                            continue
-                        if hashed and not brute and (scx[t] != gx or scy[t] != gy):
                             continue
                         dx = qx - sx[t]
                         dy = qy - sy[t]
