@@ -14,6 +14,7 @@ Three tiers, as everywhere in orcaform:
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import numba
@@ -25,7 +26,7 @@ from ..config import KERNEL_FLAGS, PARALLEL_FLAGS
 from ..errors import InputError
 from .lines import agent_orca_line
 from .lp import linear_program2, linear_program3
-from .neighbors import build_grid, choose_cell_size, processing_order, query_neighbors_range
+from .neighbors import build_grid_into, choose_cell_size, grid_work_size, query_neighbors_range
 from .obstacle_lines import obstacle_orca_lines
 from .obstacles import Obstacles
 
@@ -46,18 +47,27 @@ _PARALLEL_MIN_AGENTS = 512
 
 
 @njit(**KERNEL_FLAGS)
-def _setup(positions, velocities, radius, neighbor_dist, max_neighbors):
-    """Grid, agent state in grid order, and the neighbour-list width (serial, O(n))."""
+def _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork, fwork):
+    """Grid, agent state in grid order, and the neighbour-list width (serial, O(n)).
+
+    Every array is a view into the workspace ``iwork`` (>= ``grid_work_size(n) + n``
+    int64) and ``fwork`` (>= 5n float64), see :func:`_workspace`.
+    """
     n = positions.shape[0]
     h = choose_cell_size(positions, neighbor_dist, max_neighbors)
     if h <= 0.0:
         h = 1.0
-    order, sx, sy, scx, scy, cell_start, params, iparams, table = build_grid(positions, h)
-    visit = processing_order(sx, sy, params, iparams)
-    svx = np.empty(n)
-    svy = np.empty(n)
-    srad = np.empty(n)
+    order, sx, sy, scx, scy, cell_start, params, iparams, table = build_grid_into(
+        positions, h, iwork, fwork
+    )
+    # The grid stores the agents in a spatially coherent order: process them in that order.
+    g = grid_work_size(n)
+    visit = iwork[g:g + n]
+    svx = fwork[2 * n:3 * n]
+    svy = fwork[3 * n:4 * n]
+    srad = fwork[4 * n:5 * n]
     for s in range(n):
+        visit[s] = s
         i = order[s]
         svx[s] = velocities[i, 0]
         svy[s] = velocities[i, 1]
@@ -158,7 +168,7 @@ def _orca_driver(
     positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
     time_horizon, time_horizon_obst, time_step,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-    ob_tree_right, stage, out,
+    ob_tree_right, stage, out, iwork, fwork,
 ):
     """Parallel ORCA step; writes the new velocities into ``out`` (n, 2).
 
@@ -171,7 +181,8 @@ def _orca_driver(
     if n == 0:
         return
     (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy, srad,
-     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors)
+     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork,
+                       fwork)
     inv_time_step = 1.0 / time_step
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
@@ -188,7 +199,7 @@ def _orca_driver_serial(
     positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
     time_horizon, time_horizon_obst, time_step,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-    ob_tree_right, stage, out,
+    ob_tree_right, stage, out, iwork, fwork,
 ):
     """:func:`_orca_driver` without threads, for small crowds and one-thread runs (no
     parallel-region start-up, which dominates below a few hundred agents)."""
@@ -196,7 +207,8 @@ def _orca_driver_serial(
     if n == 0:
         return
     (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy, srad,
-     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors)
+     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork,
+                       fwork)
     inv_time_step = 1.0 / time_step
     for c in range((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
@@ -234,8 +246,9 @@ def _param_array(
     except (TypeError, ValueError) as exc:
         raise InputError(f"{name} must be a real scalar or an array of shape ({n},), got "
                          f"{value!r} ({exc})") from None
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
+    scalar = arr.ndim == 0
+    if scalar:
+        arr = np.full(min(n, 1), float(arr))
     elif arr.shape != (n,):
         raise InputError(f"{name} must be a scalar or have shape ({n},), got shape {arr.shape}")
     bad = ~np.isfinite(arr)
@@ -246,6 +259,8 @@ def _param_array(
         what = ">= 0" if allow_zero else "> 0"
         where = "" if np.ndim(value) == 0 else f" (agent {j})"
         raise InputError(f"{name} must be finite and {what}, got {arr[j]!r}{where}")
+    if scalar:
+        return _broadcast(arr, n)
     return np.ascontiguousarray(arr)
 
 
@@ -256,8 +271,9 @@ def _count_array(value: Any, name: str, n: int) -> np.ndarray:
     ):
         raise InputError(f"{name} must be a non-negative integer or an array of them, got "
                          f"{value!r}")
-    if arr.ndim == 0:
-        arr = np.full(n, arr)
+    scalar = arr.ndim == 0
+    if scalar:
+        arr = np.full(min(n, 1), arr)
     elif arr.shape != (n,):
         raise InputError(f"{name} must be a scalar or have shape ({n},), got shape {arr.shape}")
     if np.issubdtype(arr.dtype, np.floating):
@@ -269,7 +285,29 @@ def _count_array(value: Any, name: str, n: int) -> np.ndarray:
     if np.any(bad):
         j = int(np.flatnonzero(bad)[0])
         raise InputError(f"{name} must be >= 0, got {arr[j]!r}")
-    return np.ascontiguousarray(np.minimum(arr, np.iinfo(np.int64).max // 4).astype(np.int64))
+    arr = np.ascontiguousarray(np.minimum(arr, np.iinfo(np.int64).max // 4).astype(np.int64))
+    return _broadcast(arr, n) if scalar else arr
+
+
+# Parameters given as scalars, broadcast to (n,): kept for reuse, since a fresh 8n-byte array
+# per parameter and call costs page faults (about 1 ms per call at n = 100 000).  The
+# arrays only ever go to the kernels, which do not write to them.
+_BROADCAST: dict = {}
+_BROADCAST_MAX_BYTES = 64 * 2**20
+
+
+def _broadcast(value: np.ndarray, n: int) -> np.ndarray:
+    """``value`` (shape (1,) or (0,)) broadcast to a C-contiguous (n,) array (cached)."""
+    if value.shape[0] == 0:
+        return np.empty(n, dtype=value.dtype)
+    key = (value.dtype.str, value.tobytes(), n)
+    arr = _BROADCAST.get(key)
+    if arr is None:
+        if sum(a.nbytes for a in _BROADCAST.values()) + 8 * n > _BROADCAST_MAX_BYTES:
+            _BROADCAST.clear()
+        arr = np.full(n, value[0], dtype=value.dtype)
+        _BROADCAST[key] = arr
+    return arr
 
 
 def _scalar(value: Any, name: str) -> float:
@@ -387,13 +425,35 @@ def compute_velocities(
     return _run(args, STAGE_FULL)
 
 
+_WORK = threading.local()
+
+
+def _workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """This thread's scratch arrays for the drivers, reused from call to call.
+
+    Allocating the grid afresh on every call costs a page fault per 4 kB page (some 2 ms per
+    100 000 agents, as much as building the grid); one workspace per calling thread avoids
+    that (kernels release the GIL, so threads must not share it).  Kept while it is at most
+    4 times larger than needed.
+    """
+    n_int = int(grid_work_size(n)) + n
+    n_float = 5 * n
+    work = getattr(_WORK, "arrays", None)
+    if work is None or not (n_int <= work[0].shape[0] <= 4 * n_int + 4096
+                            and n_float <= work[1].shape[0] <= 4 * n_float + 4096):
+        work = (np.empty(n_int, dtype=np.int64), np.empty(n_float))
+        _WORK.arrays = work
+    return work
+
+
 def _run(args: tuple, stage: int) -> np.ndarray:
     pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, obstacles = args
     out = np.empty_like(pos)
+    iwork, fwork = _workspace(pos.shape[0])
     if pos.shape[0] < _PARALLEL_MIN_AGENTS or numba.get_num_threads() == 1:
         _orca_driver_serial(
             pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
-            stage, out,
+            stage, out, iwork, fwork,
         )
         return out
     # Hand out the chunks dynamically: a thread that the OS preempts (a busy machine) then
@@ -403,7 +463,7 @@ def _run(args: tuple, stage: int) -> np.ndarray:
     try:
         _orca_driver(
             pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
-            stage, out,
+            stage, out, iwork, fwork,
         )
     finally:
         numba.set_parallel_chunksize(before)

@@ -30,8 +30,8 @@ from numba import njit
 from ..config import KERNEL_FLAGS
 
 __all__ = [
-    "Grid", "build_grid", "choose_cell_size", "processing_order", "query_agent_neighbors",
-    "query_neighbors_range",
+    "Grid", "build_grid", "build_grid_into", "choose_cell_size", "grid_work_size",
+    "processing_order", "query_agent_neighbors", "query_neighbors_range",
 ]
 
 # Odd 64-bit constants of the cell hash (a splitmix64-style finaliser): neighbouring cells
@@ -195,6 +195,15 @@ class Grid:
 
 
 @njit(**KERNEL_FLAGS)
+def grid_work_size(n):
+    """Length of the int64 workspace :func:`build_grid_into` needs for ``n`` agents."""
+    # order, scx, scy, cx, cy; then the larger of the two sorts' scratch.
+    dense = 3 * n + 2 * (_DENSE_CELLS_PER_AGENT * n + 66)
+    hashed = 2 * _bucket_count(n) + 8 * n + 2 * (_DENSE_CELLS_PER_AGENT * n + 66)
+    return 5 * n + max(dense, hashed)
+
+
+@njit(**KERNEL_FLAGS)
 def build_grid(positions, h):
     """Counting-sort the agents into grid cells.
 
@@ -203,12 +212,37 @@ def build_grid(positions, h):
     positions : (n, 2) float64
         Agent positions (m), finite.
     h : float
-        Cell size (m), > 0.
+        Cell size (m), > 0; the cell coordinates of the bounding box must stay below 2**31
+        (:func:`choose_cell_size` makes sure of that).
 
     Returns
     -------
     tuple
         See :class:`Grid`.
+    """
+    n = positions.shape[0]
+    return build_grid_into(
+        positions, h, np.empty(grid_work_size(n), dtype=np.int64), np.empty(2 * n)
+    )
+
+
+@njit(**KERNEL_FLAGS)
+def build_grid_into(positions, h, iwork, fwork):
+    """:func:`build_grid` with all arrays carved out of caller-owned workspace.
+
+    A call that allocates some 15 MB per 100 000 agents pays a page fault for every fresh
+    4 kB page (the allocator hands large freed blocks back to the system), about as much as
+    the whole grid build; reusing the workspace from call to call avoids that.  The arrays
+    of the returned grid are views into ``iwork`` and ``fwork``.
+
+    Parameters
+    ----------
+    positions, h
+        As for :func:`build_grid`.
+    iwork : (>= grid_work_size(n),) int64
+        Scratch; overwritten.
+    fwork : (>= 2n,) float64
+        Scratch; overwritten (holds ``sx, sy``).
     """
     n = positions.shape[0]
     x0 = positions[0, 0]
@@ -224,23 +258,27 @@ def build_grid(positions, h):
     nx = np.int64(math.floor((x1 - x0) * inv_h)) + 1
     ny = np.int64(math.floor((y1 - y0) * inv_h)) + 1
 
-    cx = np.empty(n, dtype=np.int64)
-    cy = np.empty(n, dtype=np.int64)
+    order = iwork[0:n]
+    scx = iwork[n:2 * n]
+    scy = iwork[2 * n:3 * n]
+    cx = iwork[3 * n:4 * n]
+    cy = iwork[4 * n:5 * n]
+    rest = iwork[5 * n:]
     for i in range(n):
         cx[i] = np.int64(math.floor((positions[i, 0] - x0) * inv_h))
         cy[i] = np.int64(math.floor((positions[i, 1] - y0) * inv_h))
 
     hashed = nx * ny > _DENSE_CELLS_PER_AGENT * n + 64 or nx > 2**31 or ny > 2**31
     if hashed:
-        order, cell_start, table = _sort_hashed(cx, cy)
+        cell_start, table = _sort_hashed(cx, cy, order, rest)
     else:
-        order, cell_start = _sort_dense(cx, cy, nx, ny)
-        table = np.full((1, 2), -1, dtype=np.int64)
+        cell_start = _sort_dense(cx, cy, nx, ny, order, rest)
+        table = rest[-2:].reshape((1, 2))
+        table[0, 0] = -1
+        table[0, 1] = -1
 
-    sx = np.empty(n)
-    sy = np.empty(n)
-    scx = np.empty(n, dtype=np.int64)
-    scy = np.empty(n, dtype=np.int64)
+    sx = fwork[0:n]
+    sy = fwork[n:2 * n]
     for s in range(n):
         i = order[s]
         sx[s] = positions[i, 0]
@@ -253,25 +291,27 @@ def build_grid(positions, h):
 
 
 @njit(**KERNEL_FLAGS)
-def _sort_dense(cx, cy, nx, ny):
-    """Counting sort of the agents by row-major cell index: ``(order, cell_start)``."""
+def _sort_dense(cx, cy, nx, ny, order, work):
+    """Counting sort of the agents by row-major cell index into ``order``; returns
+    ``cell_start`` (a view into ``work``)."""
     n = cx.shape[0]
     n_cells = nx * ny
-    cell = np.empty(n, dtype=np.int64)
-    cell_start = np.zeros(n_cells + 1, dtype=np.int64)
+    cell = work[0:n]
+    cell_start = work[n:n + n_cells + 1]
+    fill = work[n + n_cells + 1:n + 2 * n_cells + 1]
+    cell_start[:] = 0
     for i in range(n):
         b = cy[i] * nx + cx[i]
         cell[i] = b
         cell_start[b + 1] += 1
     for b in range(n_cells):
         cell_start[b + 1] += cell_start[b]
-    fill = cell_start[:-1].copy()
-    order = np.empty(n, dtype=np.int64)
+    fill[:] = cell_start[:-1]
     for i in range(n):
         b = cell[i]
         order[fill[b]] = i
         fill[b] += 1
-    return order, cell_start
+    return cell_start
 
 
 @njit(**KERNEL_FLAGS)
@@ -291,7 +331,7 @@ def _find_cell(gx, gy, table):
 
 
 @njit(**KERNEL_FLAGS)
-def _sort_hashed(cx, cy):
+def _sort_hashed(cx, cy, order, work):
     """Sort the agents by occupied cell, the cells in a spatially coherent order.
 
     Every occupied cell gets an entry in an open-addressing hash table (power-of-two size
@@ -301,10 +341,17 @@ def _sort_hashed(cx, cy):
     within a cell).  So a cell's agents are contiguous, neighbouring cells are close in
     memory, and processing the agents in sorted order is cache-friendly.
 
+    Parameters
+    ----------
+    cx, cy : (n,) int64
+        Cell coordinates of each agent, in [0, 2**31).
+    order : (n,) int64
+        Output: the agent id of each sorted slot.
+    work : (>= 2 * _bucket_count(n) + 8n + 2 * (4n + 66),) int64
+        Scratch; the returned arrays are views into it.
+
     Returns
     -------
-    order : (n,) int64
-        Agent id of each sorted slot.
     cell_start : (C+1,) int64
         Slots of cell ``c`` (in sorted cell order) are ``cell_start[c]:cell_start[c+1]``.
     table : (P, 2) int64
@@ -313,11 +360,17 @@ def _sort_hashed(cx, cy):
     n = cx.shape[0]
     size = _bucket_count(n)
     mask = size - 1
-    table = np.full((size, 2), -1, dtype=np.int64)
-    cell_of = np.empty(n, dtype=np.int64)
-    first_x = np.empty(n, dtype=np.int64)
-    first_y = np.empty(n, dtype=np.int64)
-    count = np.zeros(n, dtype=np.int64)
+    table = work[0:2 * size].reshape((size, 2))
+    o = 2 * size
+    cell_of = work[o:o + n]
+    cell_key = work[o + n:o + 2 * n]
+    count = work[o + 2 * n:o + 3 * n]
+    perm = work[o + 3 * n:o + 4 * n]
+    rank = work[o + 4 * n:o + 5 * n]
+    cell_start = work[o + 5 * n:o + 6 * n + 1]
+    fill = work[o + 6 * n + 1:o + 7 * n + 1]
+    start = work[o + 7 * n + 1:]
+    table[:, 0] = -1
     n_cells = 0
     last_key = -1
     c = -1
@@ -338,8 +391,8 @@ def _sort_hashed(cx, cy):
                     n_cells += 1
                     table[b, 0] = key
                     table[b, 1] = c
-                    first_x[c] = gx
-                    first_y[c] = gy
+                    cell_key[c] = key
+                    count[c] = 0
                     break
                 b = (b + 1) & mask
             last_key = key
@@ -350,8 +403,8 @@ def _sort_hashed(cx, cy):
     x_hi = 0
     y_hi = 0
     for c in range(n_cells):
-        x_hi = max(x_hi, first_x[c])
-        y_hi = max(y_hi, first_y[c])
+        x_hi = max(x_hi, cell_key[c] >> 32)
+        y_hi = max(y_hi, cell_key[c] & 0xFFFFFFFF)
     side = 1
     while (x_hi // side + 1) * (y_hi // side + 1) > n_cells + 64:
         side *= 2
@@ -359,30 +412,33 @@ def _sort_hashed(cx, cy):
     n_tiles = ntx * (y_hi // side + 1)
     # Two stable counting sorts: by position within the tile (when that is cheap), then by
     # tile.
-    perm = np.arange(n_cells)
-    if side * side <= 4 * n_cells + 64:
-        start = np.zeros(side * side + 1, dtype=np.int64)
+    for c in range(n_cells):
+        perm[c] = c
+    if side * side <= _DENSE_CELLS_PER_AGENT * n_cells + 64:
+        start[:side * side + 1] = 0
         for c in range(n_cells):
-            start[(first_y[c] % side) * side + first_x[c] % side + 1] += 1
+            k = ((cell_key[c] & 0xFFFFFFFF) % side) * side + (cell_key[c] >> 32) % side
+            start[k + 1] += 1
         for k in range(side * side):
             start[k + 1] += start[k]
         for c in range(n_cells):
-            k = (first_y[c] % side) * side + first_x[c] % side
+            k = ((cell_key[c] & 0xFFFFFFFF) % side) * side + (cell_key[c] >> 32) % side
             perm[start[k]] = c
             start[k] += 1
-    start = np.zeros(n_tiles + 1, dtype=np.int64)
+    start[:n_tiles + 1] = 0
     for c in range(n_cells):
-        start[(first_y[c] // side) * ntx + first_x[c] // side + 1] += 1
+        k = ((cell_key[c] & 0xFFFFFFFF) // side) * ntx + (cell_key[c] >> 32) // side
+        start[k + 1] += 1
     for k in range(n_tiles):
         start[k + 1] += start[k]
-    rank = np.empty(n_cells, dtype=np.int64)
     for j in range(n_cells):
         c = perm[j]
-        k = (first_y[c] // side) * ntx + first_x[c] // side
+        k = ((cell_key[c] & 0xFFFFFFFF) // side) * ntx + (cell_key[c] >> 32) // side
         rank[c] = start[k]
         start[k] += 1
 
-    cell_start = np.zeros(n_cells + 1, dtype=np.int64)
+    cell_start = cell_start[:n_cells + 1]
+    cell_start[0] = 0
     for c in range(n_cells):
         cell_start[rank[c] + 1] = count[c]
     for r in range(n_cells):
@@ -390,13 +446,12 @@ def _sort_hashed(cx, cy):
     for b in range(size):
         if table[b, 0] >= 0:
             table[b, 1] = rank[table[b, 1]]
-    fill = cell_start[:-1].copy()
-    order = np.empty(n, dtype=np.int64)
+    fill[:n_cells] = cell_start[:n_cells]
     for i in range(n):
         r = rank[cell_of[i]]
         order[fill[r]] = i
         fill[r] += 1
-    return order, cell_start, table
+    return cell_start, table
 
 
 @njit(**KERNEL_FLAGS)
