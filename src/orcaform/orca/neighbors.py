@@ -334,10 +334,10 @@ def _find_cell(gx, gy, table):
 def _sort_hashed(cx, cy, order, work):
     """Sort the agents by occupied cell, the cells in a spatially coherent order.
 
-    Every occupied cell gets an entry in an open-addressing hash table (power-of-two size
-    >= 2n, linear probing, key ``cx << 32 | cy``).  The cells are then ordered by a coarse
-    row-major grid of tiles of ``T x T`` cells (at most about one tile per occupied cell) and
-    row-major within a tile, and the agents are counting-sorted by that cell order (by id
+    Every occupied cell gets an entry in an open-addressing hash table (power-of-two size,
+    at most half full, linear probing, key ``cx << 32 | cy``).  The cells are then ordered by
+    a coarse row-major grid of tiles of ``T x T`` cells (at most about one tile per occupied
+    cell) and row-major within a tile, and the agents are counting-sorted by that cell order (by id
     within a cell).  So a cell's agents are contiguous, neighbouring cells are close in
     memory, and processing the agents in sorted order is cache-friendly.
 
@@ -358,10 +358,8 @@ def _sort_hashed(cx, cy, order, work):
         Hash table rows ``(key, c)``; key -1 marks an empty row.
     """
     n = cx.shape[0]
-    size = _bucket_count(n)
-    mask = size - 1
-    table = work[0:2 * size].reshape((size, 2))
-    o = 2 * size
+    full_size = _bucket_count(n)
+    o = 2 * full_size
     cell_of = work[o:o + n]
     cell_key = work[o + n:o + 2 * n]
     count = work[o + 2 * n:o + 3 * n]
@@ -370,34 +368,51 @@ def _sort_hashed(cx, cy, order, work):
     cell_start = work[o + 5 * n:o + 6 * n + 1]
     fill = work[o + 6 * n + 1:o + 7 * n + 1]
     start = work[o + 7 * n + 1:]
-    table[:, 0] = -1
-    n_cells = 0
-    last_key = -1
-    c = -1
-    for i in range(n):
-        gx = cx[i]
-        gy = cy[i]
-        key = (gx << 32) | gy
-        if key != last_key:
-            # (Consecutive ids often share a cell: skip the probe then.)
-            b = _hash_bucket(gx, gy, mask)
-            while True:
-                k = table[b, 0]
-                if k == key:
-                    c = table[b, 1]
+    # (cell_slot shares the memory of fill, which is only needed afterwards.)
+    cell_slot = fill
+    # Start with a table for about n / 4 cells (clearing and scanning a table sized for n
+    # cells costs more than the hashing when cells hold several agents each); if more cells
+    # turn up, start again with the full size.
+    size = min(_bucket_count(max(n // 4, 32)), full_size)
+    while True:
+        mask = size - 1
+        table = work[0:2 * size].reshape((size, 2))
+        table[:, 0] = -1
+        n_cells = 0
+        last_key = -1
+        c = -1
+        overflow = False
+        for i in range(n):
+            gx = cx[i]
+            gy = cy[i]
+            key = (gx << 32) | gy
+            if key != last_key:
+                # (Consecutive ids often share a cell: skip the probe then.)
+                b = _hash_bucket(gx, gy, mask)
+                while True:
+                    k = table[b, 0]
+                    if k == key:
+                        c = table[b, 1]
+                        break
+                    if k < 0:
+                        c = n_cells
+                        n_cells += 1
+                        table[b, 0] = key
+                        table[b, 1] = c
+                        cell_key[c] = key
+                        cell_slot[c] = b
+                        count[c] = 0
+                        break
+                    b = (b + 1) & mask
+                if 2 * n_cells > size:
+                    overflow = True
                     break
-                if k < 0:
-                    c = n_cells
-                    n_cells += 1
-                    table[b, 0] = key
-                    table[b, 1] = c
-                    cell_key[c] = key
-                    count[c] = 0
-                    break
-                b = (b + 1) & mask
-            last_key = key
-        cell_of[i] = c
-        count[c] += 1
+                last_key = key
+            cell_of[i] = c
+            count[c] += 1
+        if not overflow or size == full_size:
+            break
+        size = full_size
 
     # Tiles: grow the tile side until there are at most about as many tiles as cells.
     x_hi = 0
@@ -443,9 +458,8 @@ def _sort_hashed(cx, cy, order, work):
         cell_start[rank[c] + 1] = count[c]
     for r in range(n_cells):
         cell_start[r + 1] += cell_start[r]
-    for b in range(size):
-        if table[b, 0] >= 0:
-            table[b, 1] = rank[table[b, 1]]
+    for c in range(n_cells):
+        table[cell_slot[c], 1] = rank[c]
     fill[:n_cells] = cell_start[:n_cells]
     for i in range(n):
         r = rank[cell_of[i]]
