@@ -526,6 +526,11 @@ def query_neighbors_range(
     hashed = iparams[2] != 0
     n_agents = sx.shape[0]
     slack = _SLACK * h
+    # Hashed grids: the cells around the last agent's own cell, looked up once for all the
+    # agents of that cell (consecutive slots share a cell); -2 = not looked up yet.
+    near = np.full(9, -2, dtype=np.int64)
+    near_cx = -1
+    near_cy = -1
     for v in range(v0, v1):
         row = v - v0
         s = visit[v]
@@ -588,7 +593,18 @@ def query_neighbors_range(
                         t_hi = n_agents
                     else:
                         if hashed:
-                            b = _find_cell(gx, gy, table)
+                            if r <= 1:
+                                if cx != near_cx or cy != near_cy:
+                                    near[:] = -2
+                                    near_cx = cx
+                                    near_cy = cy
+                                k = 3 * ddy + ddx + 4
+                                b = near[k]
+                                if b == -2:
+                                    b = _find_cell(gx, gy, table)
+                                    near[k] = b
+                            else:
+                                b = _find_cell(gx, gy, table)
                             if b < 0:
                                 continue
                         else:
