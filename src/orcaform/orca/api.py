@@ -26,7 +26,7 @@ from ..config import KERNEL_FLAGS, PARALLEL_FLAGS
 from ..errors import InputError
 from .lines import agent_orca_line
 from .lp import linear_program2, linear_program3
-from .neighbors import build_grid_into, choose_cell_size, grid_work_size, query_neighbors_range
+from .neighbors import _query_slots, build_grid_into, choose_cell_size, grid_work_size
 from .obstacle_lines import obstacle_orca_lines
 from .obstacles import Obstacles
 
@@ -47,11 +47,16 @@ _PARALLEL_MIN_AGENTS = 512
 
 
 @njit(**KERNEL_FLAGS)
-def _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork, fwork):
-    """Grid, agent state in grid order, and the neighbour-list width (serial, O(n)).
+def _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
+           max_neighbors, time_horizon, time_horizon_obst, iwork, fwork):
+    """Grid, agent state and parameters in grid order, and the neighbour-list width (serial,
+    O(n)).
 
-    Every array is a view into the workspace ``iwork`` (>= ``grid_work_size(n) + n``
-    int64) and ``fwork`` (>= 5n float64), see :func:`_workspace`.
+    Everything the per-agent work reads is copied into grid order once, so that the agents,
+    processed in that order, read it sequentially (reading it by agent id costs a cache miss
+    per agent when the ids are not spatially ordered).  Every array is a view into the
+    workspace ``iwork`` (>= ``grid_work_size(n) + 2n`` int64) and ``fwork`` (>= 11n float64),
+    see :func:`_workspace`.
     """
     n = positions.shape[0]
     h = choose_cell_size(positions, neighbor_dist, max_neighbors)
@@ -63,34 +68,41 @@ def _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork, f
     # The grid stores the agents in a spatially coherent order: process them in that order.
     g = grid_work_size(n)
     visit = iwork[g:g + n]
-    svx = fwork[2 * n:3 * n]
-    svy = fwork[3 * n:4 * n]
-    srad = fwork[4 * n:5 * n]
+    skm = iwork[g + n:g + 2 * n]
+    sv = fwork[2 * n:11 * n].reshape((9, n))
     for s in range(n):
         visit[s] = s
         i = order[s]
-        svx[s] = velocities[i, 0]
-        svy[s] = velocities[i, 1]
-        srad[s] = radius[i]
+        skm[s] = max_neighbors[i]
+        sv[0, s] = velocities[i, 0]
+        sv[1, s] = velocities[i, 1]
+        sv[2, s] = radius[i]
+        sv[3, s] = pref_velocities[i, 0]
+        sv[4, s] = pref_velocities[i, 1]
+        sv[5, s] = max_speed[i]
+        sv[6, s] = neighbor_dist[i]
+        sv[7, s] = time_horizon[i]
+        sv[8, s] = time_horizon_obst[i]
     k_cap = 0
     for i in range(n):
         k_cap = max(k_cap, min(max_neighbors[i], n - 1))
-    return (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy,
-            srad, k_cap)
+    return (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv, skm,
+            k_cap)
 
 
 @njit(**KERNEL_FLAGS)
 def _orca_chunk(
-    c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
-    time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams,
-    table, visit, svx, svy, srad, k_cap,
+    c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv,
+    skm, k_cap,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-    ob_tree_right, stage, out,
+    ob_tree_right, stage, res,
 ):
     """All the work for the agents in sorted slots ``visit[c * _CHUNK:(c + 1) * _CHUNK]``.
 
     Allocates this chunk's scratch once (neighbour lists, ORCA lines, projected lines,
-    obstacle scratch) and writes each agent's new velocity into its own row of ``out``.
+    obstacle scratch) and writes the new velocity of the agent in slot ``s`` into column
+    ``s`` of ``res`` (2, n) (grid order: writing by agent id would miss the cache on every
+    agent when the ids are not spatially ordered).
     """
     n = order.shape[0]
     m = ob_point.shape[0]
@@ -105,40 +117,39 @@ def _orca_chunk(
     ob_dist = np.empty(max(m, 1))
     ob_id = np.empty(max(m, 1), dtype=np.int64)
     ob_stack = np.empty(m + 1, dtype=np.int64)
-    query_neighbors_range(
-        v0, v1, visit, neighbor_dist, max_neighbors, k_cap, order, sx, sy, scx, scy,
-        cell_start, params, iparams, table, nbr_slot, nbr_dsq, nbr_count,
+    _query_slots(
+        v0, v1, visit, sv[6], skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
+        table, nbr_slot, nbr_dsq, nbr_count,
     )
     for v in range(v0, v1):
         row = v - v0
         s = visit[v]
-        i = order[s]
         n_nbrs = nbr_count[row]
         if stage == 1:
-            out[i, 0] = n_nbrs
-            out[i, 1] = 0.0
+            res[0, s] = n_nbrs
+            res[1, s] = 0.0
             continue
 
         px = sx[s]
         py = sy[s]
-        vx = svx[s]
-        vy = svy[s]
-        rad = srad[s]
-        speed = max_speed[i]
+        vx = sv[0, s]
+        vy = sv[1, s]
+        rad = sv[2, s]
+        speed = sv[5, s]
         n_obst = 0
         if m > 0:
             n_obst = obstacle_orca_lines(
-                px, py, vx, vy, rad, time_horizon_obst[i], speed,
+                px, py, vx, vy, rad, sv[8, s], speed,
                 ob_point, ob_direction, ob_next, ob_prev, ob_convex,
                 ob_tree_vertex, ob_tree_left, ob_tree_right,
                 ob_dist, ob_id, ob_stack, lines,
             )
         n_lines = n_obst
-        inv_tau = 1.0 / time_horizon[i]
+        inv_tau = 1.0 / sv[7, s]
         for k in range(n_nbrs):
             t = nbr_slot[row, k]
             ok, lpx, lpy, ldx, ldy = agent_orca_line(
-                px, py, vx, vy, rad, sx[t], sy[t], svx[t], svy[t], srad[t],
+                px, py, vx, vy, rad, sx[t], sy[t], sv[0, t], sv[1, t], sv[2, t],
                 inv_tau, inv_time_step,
             )
             if ok:
@@ -148,17 +159,17 @@ def _orca_chunk(
                 lines[n_lines, 3] = ldy
                 n_lines += 1
         if stage == 2:
-            out[i, 0] = n_lines
-            out[i, 1] = 0.0
+            res[0, s] = n_lines
+            res[1, s] = 0.0
             continue
 
         fail, rx, ry = linear_program2(
-            lines, n_lines, speed, pref_velocities[i, 0], pref_velocities[i, 1], False
+            lines, n_lines, speed, sv[3, s], sv[4, s], False
         )
         if fail < n_lines:
             rx, ry = linear_program3(lines, n_lines, n_obst, fail, speed, rx, ry, proj_lines)
-        out[i, 0] = rx
-        out[i, 1] = ry
+        res[0, s] = rx
+        res[1, s] = ry
 
 
 
@@ -180,18 +191,22 @@ def _orca_driver(
     n = positions.shape[0]
     if n == 0:
         return
-    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy, srad,
-     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork,
-                       fwork)
+    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv, skm,
+     k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
+                     max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
     inv_time_step = 1.0 / time_step
+    res = fwork[11 * n:13 * n].reshape((2, n))
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
-            c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
-            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, cell_start, params,
-            iparams, table, visit, svx, svy, srad, k_cap,
+            c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
+            visit, sv, skm, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-            ob_tree_right, stage, out,
+            ob_tree_right, stage, res,
         )
+    for s in prange(n):
+        i = order[s]
+        out[i, 0] = res[0, s]
+        out[i, 1] = res[1, s]
 
 
 @njit(**KERNEL_FLAGS)
@@ -206,18 +221,22 @@ def _orca_driver_serial(
     n = positions.shape[0]
     if n == 0:
         return
-    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, svx, svy, srad,
-     k_cap) = _setup(positions, velocities, radius, neighbor_dist, max_neighbors, iwork,
-                       fwork)
+    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv, skm,
+     k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
+                     max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
     inv_time_step = 1.0 / time_step
+    res = fwork[11 * n:13 * n].reshape((2, n))
     for c in range((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
-            c, pref_velocities, max_speed, neighbor_dist, max_neighbors, time_horizon,
-            time_horizon_obst, inv_time_step, order, sx, sy, scx, scy, cell_start, params,
-            iparams, table, visit, svx, svy, srad, k_cap,
+            c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
+            visit, sv, skm, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-            ob_tree_right, stage, out,
+            ob_tree_right, stage, res,
         )
+    for s in range(n):
+        i = order[s]
+        out[i, 0] = res[0, s]
+        out[i, 1] = res[1, s]
 
 
 # ---------------------------------------------------------------------------- validation
@@ -436,8 +455,8 @@ def _workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
     that (kernels release the GIL, so threads must not share it).  Kept while it is at most
     4 times larger than needed.
     """
-    n_int = int(grid_work_size(n)) + n
-    n_float = 5 * n
+    n_int = int(grid_work_size(n)) + 2 * n
+    n_float = 13 * n
     work = getattr(_WORK, "arrays", None)
     if work is None or not (n_int <= work[0].shape[0] <= 4 * n_int + 4096
                             and n_float <= work[1].shape[0] <= 4 * n_float + 4096):

@@ -492,7 +492,9 @@ def query_neighbors_range(
     """Find the neighbours of the agents in sorted slots ``visit[v0:v1]``.
 
     One call serves a whole chunk of agents: a numba call that passes arrays costs reference
-    count updates, too much to pay once per agent.
+    count updates, too much to pay once per agent.  (This entry point first copies the two
+    per-agent parameters into grid order, O(n); the driver does that once per step and calls
+    :func:`_query_slots`.)
 
     Parameters
     ----------
@@ -518,6 +520,27 @@ def query_neighbors_range(
     counts : (>= v1 - v0,) int64
         Output: the number of neighbours of each.
     """
+    n = order.shape[0]
+    snd = np.empty(n)
+    skm = np.empty(n, dtype=np.int64)
+    for t in range(n):
+        snd[t] = neighbor_dist[order[t]]
+        skm[t] = max_neighbors[order[t]]
+    _query_slots(
+        v0, v1, visit, snd, skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
+        table, nbr_slot, nbr_dsq, counts,
+    )
+
+
+@njit(**KERNEL_FLAGS)
+def _query_slots(
+    v0, v1, visit, snd, skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
+    table, nbr_slot, nbr_dsq, counts,
+):
+    """:func:`query_neighbors_range` with the neighbour distance and ``max_neighbors`` given
+    per sorted slot (``snd[s]``, ``skm[s]``) instead of per agent id: the driver copies them
+    into grid order once, so that the queries read them sequentially.
+    """
     x0 = params[0]
     y0 = params[1]
     h = params[2]
@@ -534,9 +557,8 @@ def query_neighbors_range(
     for v in range(v0, v1):
         row = v - v0
         s = visit[v]
-        i = order[s]
-        range_sq = neighbor_dist[i] * neighbor_dist[i]
-        max_nbrs = min(max_neighbors[i], k_cap)
+        range_sq = snd[s] * snd[s]
+        max_nbrs = min(skm[s], k_cap)
         counts[row] = 0
         if max_nbrs <= 0 or not range_sq > 0.0:
             continue
@@ -671,15 +693,15 @@ def query_agent_neighbors(s, range_sq, max_nbrs, grid):
     """
     order = grid[0]
     n = order.shape[0]
-    nd = np.zeros(n)
-    km = np.zeros(n, dtype=np.int64)
-    nd[order[s]] = math.sqrt(range_sq)
-    km[order[s]] = max_nbrs
+    snd = np.zeros(n)
+    skm = np.zeros(n, dtype=np.int64)
+    snd[s] = math.sqrt(range_sq)
+    skm[s] = max_nbrs
     k = max(int(max_nbrs), 1)
     slots = np.empty((1, k), dtype=np.int64)
     dsq = np.empty((1, k))
     counts = np.empty(1, dtype=np.int64)
     visit = np.array([s], dtype=np.int64)
-    query_neighbors_range(0, 1, visit, nd, km, k, *grid, slots, dsq, counts)
+    _query_slots(0, 1, visit, snd, skm, k, *grid, slots, dsq, counts)
     c = int(counts[0])
     return order[slots[0, :c]], dsq[0, :c]
