@@ -44,6 +44,9 @@ STAGE_FULL = 3
 _CHUNK = 64
 # Below this many agents the serial driver is used (starting threads costs more than it saves).
 _PARALLEL_MIN_AGENTS = 512
+# Rows of the float workspace (11, n): 0, 1 are the sorted positions (the grid's sx, sy), the
+# others the agent state and parameters in grid order (see _setup).
+_VX, _VY, _RAD, _PVX, _PVY, _SPEED, _ND, _TAU, _TAU_OBST = range(2, 11)
 
 
 @njit(**KERNEL_FLAGS)
@@ -55,7 +58,7 @@ def _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_d
     Everything the per-agent work reads is copied into grid order once, so that the agents,
     processed in that order, read it sequentially (reading it by agent id costs a cache miss
     per agent when the ids are not spatially ordered).  Every array is a view into the
-    workspace ``iwork`` (>= ``grid_work_size(n) + 2n`` int64) and ``fwork`` (>= 11n float64),
+    workspace ``iwork`` (>= ``grid_work_size(n) + 2n`` int64) and ``fwork`` (11, n) float64,
     see :func:`_workspace`.
     """
     n = positions.shape[0]
@@ -69,20 +72,20 @@ def _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_d
     g = grid_work_size(n)
     visit = iwork[g:g + n]
     skm = iwork[g + n:g + 2 * n]
-    sv = fwork[2 * n:11 * n].reshape((9, n))
+    sv = fwork
     for s in range(n):
         visit[s] = s
         i = order[s]
         skm[s] = max_neighbors[i]
-        sv[0, s] = velocities[i, 0]
-        sv[1, s] = velocities[i, 1]
-        sv[2, s] = radius[i]
-        sv[3, s] = pref_velocities[i, 0]
-        sv[4, s] = pref_velocities[i, 1]
-        sv[5, s] = max_speed[i]
-        sv[6, s] = neighbor_dist[i]
-        sv[7, s] = time_horizon[i]
-        sv[8, s] = time_horizon_obst[i]
+        sv[_VX, s] = velocities[i, 0]
+        sv[_VY, s] = velocities[i, 1]
+        sv[_RAD, s] = radius[i]
+        sv[_PVX, s] = pref_velocities[i, 0]
+        sv[_PVY, s] = pref_velocities[i, 1]
+        sv[_SPEED, s] = max_speed[i]
+        sv[_ND, s] = neighbor_dist[i]
+        sv[_TAU, s] = time_horizon[i]
+        sv[_TAU_OBST, s] = time_horizon_obst[i]
     k_cap = 0
     for i in range(n):
         k_cap = max(k_cap, min(max_neighbors[i], n - 1))
@@ -95,14 +98,14 @@ def _orca_chunk(
     c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv,
     skm, k_cap,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-    ob_tree_right, stage, res,
+    ob_tree_right, stage, out,
 ):
     """All the work for the agents in sorted slots ``visit[c * _CHUNK:(c + 1) * _CHUNK]``.
 
     Allocates this chunk's scratch once (neighbour lists, ORCA lines, projected lines,
-    obstacle scratch) and writes the new velocity of the agent in slot ``s`` into column
-    ``s`` of ``res`` (2, n) (grid order: writing by agent id would miss the cache on every
-    agent when the ids are not spatially ordered).
+    obstacle scratch) and writes each agent's new velocity into its own row of ``out``: first
+    into a chunk buffer, then all at once (writing by agent id in between the work would miss
+    the cache on every agent when the ids are not spatially ordered).
     """
     n = order.shape[0]
     m = ob_point.shape[0]
@@ -117,8 +120,9 @@ def _orca_chunk(
     ob_dist = np.empty(max(m, 1))
     ob_id = np.empty(max(m, 1), dtype=np.int64)
     ob_stack = np.empty(m + 1, dtype=np.int64)
+    res = np.empty((_CHUNK, 2))
     _query_slots(
-        v0, v1, visit, sv[6], skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
+        v0, v1, visit, sv[_ND], skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
         table, nbr_slot, nbr_dsq, nbr_count,
     )
     for v in range(v0, v1):
@@ -126,30 +130,30 @@ def _orca_chunk(
         s = visit[v]
         n_nbrs = nbr_count[row]
         if stage == 1:
-            res[0, s] = n_nbrs
-            res[1, s] = 0.0
+            res[row, 0] = n_nbrs
+            res[row, 1] = 0.0
             continue
 
         px = sx[s]
         py = sy[s]
-        vx = sv[0, s]
-        vy = sv[1, s]
-        rad = sv[2, s]
-        speed = sv[5, s]
+        vx = sv[_VX, s]
+        vy = sv[_VY, s]
+        rad = sv[_RAD, s]
+        speed = sv[_SPEED, s]
         n_obst = 0
         if m > 0:
             n_obst = obstacle_orca_lines(
-                px, py, vx, vy, rad, sv[8, s], speed,
+                px, py, vx, vy, rad, sv[_TAU_OBST, s], speed,
                 ob_point, ob_direction, ob_next, ob_prev, ob_convex,
                 ob_tree_vertex, ob_tree_left, ob_tree_right,
                 ob_dist, ob_id, ob_stack, lines,
             )
         n_lines = n_obst
-        inv_tau = 1.0 / sv[7, s]
+        inv_tau = 1.0 / sv[_TAU, s]
         for k in range(n_nbrs):
             t = nbr_slot[row, k]
             ok, lpx, lpy, ldx, ldy = agent_orca_line(
-                px, py, vx, vy, rad, sx[t], sy[t], sv[0, t], sv[1, t], sv[2, t],
+                px, py, vx, vy, rad, sx[t], sy[t], sv[_VX, t], sv[_VY, t], sv[_RAD, t],
                 inv_tau, inv_time_step,
             )
             if ok:
@@ -159,17 +163,21 @@ def _orca_chunk(
                 lines[n_lines, 3] = ldy
                 n_lines += 1
         if stage == 2:
-            res[0, s] = n_lines
-            res[1, s] = 0.0
+            res[row, 0] = n_lines
+            res[row, 1] = 0.0
             continue
 
         fail, rx, ry = linear_program2(
-            lines, n_lines, speed, sv[3, s], sv[4, s], False
+            lines, n_lines, speed, sv[_PVX, s], sv[_PVY, s], False
         )
         if fail < n_lines:
             rx, ry = linear_program3(lines, n_lines, n_obst, fail, speed, rx, ry, proj_lines)
-        res[0, s] = rx
-        res[1, s] = ry
+        res[row, 0] = rx
+        res[row, 1] = ry
+    for v in range(v0, v1):
+        i = order[visit[v]]
+        out[i, 0] = res[v - v0, 0]
+        out[i, 1] = res[v - v0, 1]
 
 
 
@@ -195,18 +203,13 @@ def _orca_driver(
      k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
                      max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
     inv_time_step = 1.0 / time_step
-    res = fwork[11 * n:13 * n].reshape((2, n))
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
             visit, sv, skm, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-            ob_tree_right, stage, res,
+            ob_tree_right, stage, out,
         )
-    for s in prange(n):
-        i = order[s]
-        out[i, 0] = res[0, s]
-        out[i, 1] = res[1, s]
 
 
 @njit(**KERNEL_FLAGS)
@@ -225,18 +228,13 @@ def _orca_driver_serial(
      k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
                      max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
     inv_time_step = 1.0 / time_step
-    res = fwork[11 * n:13 * n].reshape((2, n))
     for c in range((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
             visit, sv, skm, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-            ob_tree_right, stage, res,
+            ob_tree_right, stage, out,
         )
-    for s in range(n):
-        i = order[s]
-        out[i, 0] = res[0, s]
-        out[i, 1] = res[1, s]
 
 
 # ---------------------------------------------------------------------------- validation
@@ -452,15 +450,12 @@ def _workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
 
     Allocating the grid afresh on every call costs a page fault per 4 kB page (some 2 ms per
     100 000 agents, as much as building the grid); one workspace per calling thread avoids
-    that (kernels release the GIL, so threads must not share it).  Kept while it is at most
-    4 times larger than needed.
+    that (kernels release the GIL, so threads must not share it).  Kept while the number of
+    agents stays the same.
     """
-    n_int = int(grid_work_size(n)) + 2 * n
-    n_float = 13 * n
     work = getattr(_WORK, "arrays", None)
-    if work is None or not (n_int <= work[0].shape[0] <= 4 * n_int + 4096
-                            and n_float <= work[1].shape[0] <= 4 * n_float + 4096):
-        work = (np.empty(n_int, dtype=np.int64), np.empty(n_float))
+    if work is None or work[1].shape[1] != n:
+        work = (np.empty(int(grid_work_size(n)) + 2 * n, dtype=np.int64), np.empty((11, n)))
         _WORK.arrays = work
     return work
 

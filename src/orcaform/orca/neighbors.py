@@ -65,6 +65,49 @@ def _hash_bucket(cx, cy, mask):
 
 
 @njit(**KERNEL_FLAGS)
+def _select(a, lo, hi, k):
+    """Put the k-th smallest of ``a[lo:hi]`` at ``a[k]`` (quickselect, in place) and return it."""
+    while hi - lo > 1:
+        pivot = a[(lo + hi) // 2]
+        i = lo
+        j = hi - 1
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                tmp = a[i]
+                a[i] = a[j]
+                a[j] = tmp
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j + 1
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@njit(**KERNEL_FLAGS)
+def _median(a, m):
+    """Median of ``a[:m]`` (m >= 1, no NaN), as ``np.median``; reorders ``a[:m]``.
+
+    (Our own selection: numba's ``np.median`` costs about two seconds of compile time.)
+    """
+    upper = _select(a, 0, m, m // 2)
+    if m % 2 == 1:
+        return upper
+    # The lower middle is the largest of the elements left of the upper one.
+    lower = a[0]
+    for t in range(1, m // 2):
+        lower = max(lower, a[t])
+    return (lower + upper) / 2.0
+
+
+@njit(**KERNEL_FLAGS)
 def _occupancy(positions, stride, x0, y0, inv_h, counts):
     """Estimated mean, over agents, of how many agents share its cell (itself included).
 
@@ -139,7 +182,7 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
     elif nd_lo == nd_hi:
         h = nd_lo
     else:
-        h = np.median(nd[:j])
+        h = _median(nd, j)
     k_mean = k_sum / searching
 
     x0 = positions[0, 0]
@@ -189,8 +232,8 @@ class Grid:
     cell index on a dense grid, the cell's index from ``table`` on a hashed one);
     ``params = (x0, y0, h)`` the lower-left corner and the cell size; ``iparams =
     (nx, ny, hashed)`` the number of cells along x and y and 1 when cells are hashed;
-    ``table`` (P, 2) the hash table of the occupied cells (see :func:`_sort_hashed`; a dummy
-    row on a dense grid).
+    ``table`` (2P,) the hash table of the occupied cells (see :func:`_sort_hashed`; a dummy
+    entry on a dense grid).
     """
 
 
@@ -222,7 +265,7 @@ def build_grid(positions, h):
     """
     n = positions.shape[0]
     return build_grid_into(
-        positions, h, np.empty(grid_work_size(n), dtype=np.int64), np.empty(2 * n)
+        positions, h, np.empty(grid_work_size(n), dtype=np.int64), np.empty((2, n))
     )
 
 
@@ -241,8 +284,8 @@ def build_grid_into(positions, h, iwork, fwork):
         As for :func:`build_grid`.
     iwork : (>= grid_work_size(n),) int64
         Scratch; overwritten.
-    fwork : (>= 2n,) float64
-        Scratch; overwritten (holds ``sx, sy``).
+    fwork : (>= 2, n) float64
+        Scratch; overwritten (rows 0 and 1 hold ``sx, sy``).
     """
     n = positions.shape[0]
     x0 = positions[0, 0]
@@ -273,12 +316,12 @@ def build_grid_into(positions, h, iwork, fwork):
         cell_start, table = _sort_hashed(cx, cy, order, rest)
     else:
         cell_start = _sort_dense(cx, cy, nx, ny, order, rest)
-        table = rest[-2:].reshape((1, 2))
-        table[0, 0] = -1
-        table[0, 1] = -1
+        table = rest[-2:]
+        table[0] = -1
+        table[1] = -1
 
-    sx = fwork[0:n]
-    sy = fwork[n:2 * n]
+    sx = fwork[0]
+    sy = fwork[1]
     for s in range(n):
         i = order[s]
         sx[s] = positions[i, 0]
@@ -299,14 +342,16 @@ def _sort_dense(cx, cy, nx, ny, order, work):
     cell = work[0:n]
     cell_start = work[n:n + n_cells + 1]
     fill = work[n + n_cells + 1:n + 2 * n_cells + 1]
-    cell_start[:] = 0
+    for b in range(n_cells + 1):
+        cell_start[b] = 0
     for i in range(n):
         b = cy[i] * nx + cx[i]
         cell[i] = b
         cell_start[b + 1] += 1
     for b in range(n_cells):
         cell_start[b + 1] += cell_start[b]
-    fill[:] = cell_start[:-1]
+    for b in range(n_cells):
+        fill[b] = cell_start[b]
     for i in range(n):
         b = cell[i]
         order[fill[b]] = i
@@ -318,13 +363,13 @@ def _sort_dense(cx, cy, nx, ny, order, work):
 def _find_cell(gx, gy, table):
     """Index (in sorted cell order) of the occupied cell ``(gx, gy)``, or -1 (linear probing
     in the open-addressing ``table`` of :func:`_sort_hashed`)."""
-    mask = table.shape[0] - 1
+    mask = (table.shape[0] >> 1) - 1
     key = (gx << 32) | gy
     b = _hash_bucket(gx, gy, mask)
     while True:
-        k = table[b, 0]
+        k = table[2 * b]
         if k == key:
-            return table[b, 1]
+            return table[2 * b + 1]
         if k < 0:
             return -1
         b = (b + 1) & mask
@@ -354,8 +399,9 @@ def _sort_hashed(cx, cy, order, work):
     -------
     cell_start : (C+1,) int64
         Slots of cell ``c`` (in sorted cell order) are ``cell_start[c]:cell_start[c+1]``.
-    table : (P, 2) int64
-        Hash table rows ``(key, c)``; key -1 marks an empty row.
+    table : (2P,) int64
+        Hash table: entry ``b`` is ``table[2b]`` (the key; -1 when empty) and
+        ``table[2b + 1]`` (the cell).
     """
     n = cx.shape[0]
     full_size = _bucket_count(n)
@@ -376,8 +422,9 @@ def _sort_hashed(cx, cy, order, work):
     size = min(_bucket_count(max(n // 4, 32)), full_size)
     while True:
         mask = size - 1
-        table = work[0:2 * size].reshape((size, 2))
-        table[:, 0] = -1
+        table = work[0:2 * size]
+        for b in range(size):
+            table[2 * b] = -1
         n_cells = 0
         last_key = -1
         c = -1
@@ -390,15 +437,15 @@ def _sort_hashed(cx, cy, order, work):
                 # (Consecutive ids often share a cell: skip the probe then.)
                 b = _hash_bucket(gx, gy, mask)
                 while True:
-                    k = table[b, 0]
+                    k = table[2 * b]
                     if k == key:
-                        c = table[b, 1]
+                        c = table[2 * b + 1]
                         break
                     if k < 0:
                         c = n_cells
                         n_cells += 1
-                        table[b, 0] = key
-                        table[b, 1] = c
+                        table[2 * b] = key
+                        table[2 * b + 1] = c
                         cell_key[c] = key
                         cell_slot[c] = b
                         count[c] = 0
@@ -430,7 +477,8 @@ def _sort_hashed(cx, cy, order, work):
     for c in range(n_cells):
         perm[c] = c
     if side * side <= _DENSE_CELLS_PER_AGENT * n_cells + 64:
-        start[:side * side + 1] = 0
+        for k in range(side * side + 1):
+            start[k] = 0
         for c in range(n_cells):
             k = ((cell_key[c] & 0xFFFFFFFF) % side) * side + (cell_key[c] >> 32) % side
             start[k + 1] += 1
@@ -440,7 +488,8 @@ def _sort_hashed(cx, cy, order, work):
             k = ((cell_key[c] & 0xFFFFFFFF) % side) * side + (cell_key[c] >> 32) % side
             perm[start[k]] = c
             start[k] += 1
-    start[:n_tiles + 1] = 0
+    for k in range(n_tiles + 1):
+        start[k] = 0
     for c in range(n_cells):
         k = ((cell_key[c] & 0xFFFFFFFF) // side) * ntx + (cell_key[c] >> 32) // side
         start[k + 1] += 1
@@ -459,8 +508,9 @@ def _sort_hashed(cx, cy, order, work):
     for r in range(n_cells):
         cell_start[r + 1] += cell_start[r]
     for c in range(n_cells):
-        table[cell_slot[c], 1] = rank[c]
-    fill[:n_cells] = cell_start[:n_cells]
+        table[2 * cell_slot[c] + 1] = rank[c]
+    for r in range(n_cells):
+        fill[r] = cell_start[r]
     for i in range(n):
         r = rank[cell_of[i]]
         order[fill[r]] = i
@@ -551,7 +601,7 @@ def _query_slots(
     slack = _SLACK * h
     # Hashed grids: the cells around the last agent's own cell, looked up once for all the
     # agents of that cell (consecutive slots share a cell); -2 = not looked up yet.
-    near = np.full(9, -2, dtype=np.int64)
+    near = np.empty(9, dtype=np.int64)
     near_cx = -1
     near_cy = -1
     for v in range(v0, v1):
@@ -617,7 +667,8 @@ def _query_slots(
                         if hashed:
                             if r <= 1:
                                 if cx != near_cx or cy != near_cy:
-                                    near[:] = -2
+                                    for k in range(9):
+                                        near[k] = -2
                                     near_cx = cx
                                     near_cy = cy
                                 k = 3 * ddy + ddx + 4
