@@ -62,11 +62,17 @@ def pref_velocities(pos, goal, max_speed):
     return d * scale[:, None]
 
 
-def run_interleaved(pos0, goal, p, steps, n_threads):
+def run_interleaved(pos0, goal, p, steps, n_threads, block=1):
     """Step pyrvo and orcaform (on ``n_threads`` numba threads) side by side, each on its own
-    trajectory, timing pyrvo's ``do_step`` and orcaform's ``compute_velocities`` in turns, so
-    that a changing machine load hits both alike.  Returns ``(t_pyrvo, t_orcaform)`` in
-    seconds and orcaform's final ``(positions, velocities)``.
+    trajectory, timing pyrvo's ``do_step`` and orcaform's ``compute_velocities`` in turns of
+    ``block`` consecutive steps, so that a changing machine load hits both alike.  Returns
+    ``(t_pyrvo, t_orcaform)`` in seconds and orcaform's final ``(positions, velocities)``.
+
+    Why blocks: with ``block = 1`` every orcaform call follows a long pyrvo step (plus its
+    Python loop), during which numba's OpenMP worker threads go to sleep; waking them costs
+    80 us at the median and over 1 ms in the slowest tenth on this VM, as much as a whole
+    10 000-agent call.  A user's loop calls ``compute_velocities`` back to back, so the
+    default times each engine over a few consecutive steps.
     """
     import pyrvo
 
@@ -81,20 +87,24 @@ def run_interleaved(pos0, goal, p, steps, n_threads):
     t_ours = 0.0
     pos = pos0.copy()
     vel = np.zeros_like(pos)
-    for _ in range(steps):
-        rvo_pos = np.array([sim.get_agent_position(i).to_tuple() for i in range(n)])
-        rvo_pref = pref_velocities(rvo_pos, goal, p["max_speed"])
-        for i in range(n):
-            sim.set_agent_pref_velocity(i, (float(rvo_pref[i, 0]), float(rvo_pref[i, 1])))
-        t0 = time.perf_counter()
-        sim.do_step()
-        t_rvo += time.perf_counter() - t0
-
-        pref = pref_velocities(pos, goal, p["max_speed"])
-        t0 = time.perf_counter()
-        vel = compute_velocities(pos, vel, pref, **p)
-        t_ours += time.perf_counter() - t0
-        pos = pos + vel * p["time_step"]
+    done = 0
+    while done < steps:
+        k = min(block, steps - done)
+        for _ in range(k):
+            rvo_pos = np.array([sim.get_agent_position(i).to_tuple() for i in range(n)])
+            rvo_pref = pref_velocities(rvo_pos, goal, p["max_speed"])
+            for i in range(n):
+                sim.set_agent_pref_velocity(i, (float(rvo_pref[i, 0]), float(rvo_pref[i, 1])))
+            t0 = time.perf_counter()
+            sim.do_step()
+            t_rvo += time.perf_counter() - t0
+        for _ in range(k):
+            pref = pref_velocities(pos, goal, p["max_speed"])
+            t0 = time.perf_counter()
+            vel = compute_velocities(pos, vel, pref, **p)
+            t_ours += time.perf_counter() - t0
+            pos = pos + vel * p["time_step"]
+        done += k
     return t_rvo, t_ours, (pos, vel)
 
 
@@ -151,6 +161,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="short run (n <= 1e4, few steps)")
     ap.add_argument("--sizes", type=int, nargs="*", default=None)
     ap.add_argument("--no-compile", action="store_true", help="skip the compile-time runs")
+    ap.add_argument("--block", type=int, default=None,
+                    help="consecutive steps per engine before switching (default: a quarter "
+                    "of the steps, at most 10; 1 = strict step-by-step alternation)")
     args = ap.parse_args(argv)
     sizes = args.sizes or ([1000, 10000] if args.quick else [1000, 10000, 100000])
     max_threads = min(2, numba.config.NUMBA_NUM_THREADS)
@@ -174,7 +187,8 @@ def main(argv=None) -> int:
             steps = min(100, max(3, int((2e5 if args.quick else 1e6) // n)))
             pos0, goal, p = make_scene(kind, n)
             for thr in sorted({1, max_threads}):
-                t_rvo, t_ours, state = run_interleaved(pos0, goal, p, steps, thr)
+                block = args.block or max(1, min(10, steps // 4))
+                t_rvo, t_ours, state = run_interleaved(pos0, goal, p, steps, thr, block)
                 r_rvo = n * steps / t_rvo
                 r_ours = n * steps / t_ours
                 print(f"| {kind} | {n} | {steps} | {thr} | {r_rvo / 1e6:.3f} | "
