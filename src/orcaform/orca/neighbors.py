@@ -211,9 +211,12 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
         q = _occupancy(positions, stride, x0, y0, 1.0 / h, counts)
         # About pi*q agents lie within distance h of an agent in a 2-D crowd.
         expected = math.pi * q
-        if it == 0 and expected < k_mean:
+        if it == 0 and expected < 1.5 * k_mean:
             # Sparse: the lists will not fill, every query searches its whole neighbour
             # distance, and then fewer, larger cells are cheaper (about 4 instead of 9).
+            # The 1.5 allows for crowds laid out along lines (a ring, a lane), where pi*q
+            # overestimates the agents in range: measured on the 10 000-agent Circle ring
+            # (pi*q just above k) a call takes 2.44 ms instead of 2.93 ms.
             h = min(2.0 * h, max(extent, h))
             break
         if expected <= 2.0 * k_mean + 2.0:
