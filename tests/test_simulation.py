@@ -171,7 +171,13 @@ def test_example_scenarios_run(path):
     sc = load_scenario(path)
     m = Simulation(sc).run().metrics()
     assert m["collisions"] == 0 and m["obstacle_collisions"] == 0
-    assert not m["deadlock"]
+    if path.stem.endswith("_stall"):
+        # shipped to show ORCA's face-on stall: it must be detected and reported, not hidden
+        assert m["deadlock"] and m["deadlock_agents"] == [3, 5]
+        assert 30.0 < m["deadlock_first_time"] < 45.0
+        assert m["deadlock_unresolved_agents"] == []  # freed when the leader turns
+    else:
+        assert not m["deadlock"]
 
 
 def test_example_scripts_run(tmp_path: Path, capsys):
