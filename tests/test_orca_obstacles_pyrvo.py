@@ -10,12 +10,11 @@ distances tie to within float32 rounding.
 from __future__ import annotations
 
 import numpy as np
+import pyrvo  # a test extra: a missing pyrvo must fail the suite, not skip it
 import pytest
 
 from orcaform.orca.obstacles import Obstacles
 from test_orca_obstacles import f32, kernel_lines, kernel_neighbors, random_world
-
-pyrvo = pytest.importorskip("pyrvo")
 
 N_WORLDS = 80
 N_AGENTS = 25

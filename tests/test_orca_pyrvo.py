@@ -9,13 +9,12 @@ reference README's float64-vs-float32 rule.
 from __future__ import annotations
 
 import numpy as np
+import pyrvo  # a test extra: a missing pyrvo must fail the suite, not skip it
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from naive import naive_lp2, naive_lp3, naive_orca_lines
 from orcaform.orca import Obstacles, compute_velocities
-
-pyrvo = __import__("pytest").importorskip("pyrvo")
 
 OBSTACLE_SETS = {
     "none": [],
