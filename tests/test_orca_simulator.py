@@ -83,3 +83,26 @@ def test_set_pref_velocity_one_agent_and_views_are_read_only():
 def test_bad_input_raises_input_error(call):
     with pytest.raises(InputError):
         call()
+
+
+def test_set_position_and_velocity_change_the_next_step():
+    sim = Simulator(0.25, radius=0.5, max_speed=2.0, neighbor_dist=10.0, max_neighbors=5,
+                    time_horizon=4.0, time_horizon_obst=4.0)
+    sim.add_agent((0.0, 0.0))
+    sim.add_agent((50.0, 0.0))
+    sim.set_position(1, (3.0, 0.0))  # now a neighbour, head-on
+    sim.set_velocity(0, (1.0, 0.0))
+    sim.set_velocity(1, (-1.0, 0.0))
+    sim.set_pref_velocities([(1.0, 0.0), (-1.0, 0.0)])
+    np.testing.assert_array_equal(sim.positions[1], [3.0, 0.0])
+    np.testing.assert_array_equal(sim.velocities, [[1.0, 0.0], [-1.0, 0.0]])
+    expected = compute_velocities(
+        [[0.0, 0.0], [3.0, 0.0]], [[1.0, 0.0], [-1.0, 0.0]], [[1.0, 0.0], [-1.0, 0.0]],
+        time_step=0.25, radius=0.5, max_speed=2.0, neighbor_dist=10.0, max_neighbors=5,
+        time_horizon=4.0, time_horizon_obst=4.0)
+    assert not np.array_equal(expected, [[1.0, 0.0], [-1.0, 0.0]])  # ORCA does intervene
+    np.testing.assert_array_equal(sim.compute_new_velocities(), expected)
+    with pytest.raises(InputError, match="agent id"):
+        sim.set_position(2, (0.0, 0.0))
+    with pytest.raises(InputError):
+        sim.set_velocity(0, (np.nan, 0.0))
