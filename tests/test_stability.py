@@ -324,6 +324,11 @@ def test_report_problems_are_named():
     assert any("k1 = -1" in p for p in r.problems)
     r = stability_report(paper_fig2(), K1, 0.0)
     assert any("k2 = 0" in p for p in r.problems)
+    r = stability_report(broken, 0.0, K2, dt=0.05)  # both at once, no traceback
+    assert not r.ok and any("k1 = 0" in p for p in r.problems)
+    assert any("followers 3, 4" in p for p in r.problems) and r.max_stable_dt == 0.0
+    json.dumps(r.to_dict())
+    r.format()
     r = stability_report(paper_fig2(), K1, K2, dt=0.125)
     assert any("dt = 0.125" in p and "0.120621" in p for p in r.problems)
     assert not stability_report(paper_fig2(), K1, K2, dt=0.12).problems
@@ -367,6 +372,24 @@ def test_large_directed_graph_is_skipped_gracefully():
     assert r.hurwitz is None and r.max_stable_dt is None
     assert any("directed" in n for n in r.notes)
     json.dumps(r.to_dict())
+
+
+def test_undecided_verdicts_are_problems_not_ok():
+    """Above dense_limit a directed graph gets no Hurwitz verdict; that must not read as OK
+    (solved densely, this ring is in fact not Hurwitz with the Table 1 gains)."""
+    t = ring(50, directed=True)
+    assert stability_report(t, K1, K2, dt=0.05).hurwitz is False
+    r = stability_report(t, K1, K2, dt=0.05, dense_limit=20)
+    assert not r.ok and not r.to_dict()["ok"]
+    assert any(p.startswith("Hurwitz stability not decided") and "50 followers" in p
+               and "dense_limit = 20" in p for p in r.problems)
+    assert any("dt = 0.05" in p and "not checked" in p for p in r.problems)
+    assert "stability: PROBLEMS" in r.format()
+    # without a dt only the Hurwitz verdict is missing
+    r = stability_report(t, K1, K2, dense_limit=20)
+    assert len(r.problems) == 1 and "Hurwitz stability not decided" in r.problems[0]
+    # a symmetric large graph is decided by the sparse extremes: still OK
+    assert stability_report(ring(50), K1, K2, dt=0.05, dense_limit=20).ok
 
 
 def test_square_formation_error_follows_expm():

@@ -430,7 +430,8 @@ class StabilityReport:
     lyapunov_residual : float or None
         ``|M^T P + P M + Q|_F / |Q|_F``.
     problems : list of str
-        Why the configuration is not fine; empty iff ``ok``.
+        Why the configuration is not fine, including verdicts that could not be decided;
+        empty iff ``ok``.
     notes : list of str
         What was skipped or approximated.
     """
@@ -456,7 +457,8 @@ class StabilityReport:
     @property
     def ok(self) -> bool:
         """No problems: spanning tree, positive gains, Hurwitz, and ``dt`` (if given) below
-        the bound."""
+        the bound.  A verdict that could not be computed (large directed graph, solver
+        failure) is a problem, so ``ok`` is never True on missing information."""
         return not self.problems
 
     def to_dict(self) -> dict[str, Any]:
@@ -526,7 +528,8 @@ def _cfmt(z: complex) -> str:
 
 
 def _extreme_lams(g: sp.csr_matrix, symmetric: bool, spanning: bool, notes: list[str]):
-    """A few extreme eigenvalues of a large sparse ``L + B`` (None when the solver fails)."""
+    """A few extreme eigenvalues of a large sparse ``L + B``, and why not (``(None, reason)``)
+    when they cannot be trusted."""
     from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, eigsh
 
     # a fixed start vector keeps ARPACK deterministic (its default is random)
@@ -539,16 +542,17 @@ def _extreme_lams(g: sp.csr_matrix, symmetric: bool, spanning: bool, notes: list
             notes.append("large N: only the smallest and largest eigenvalues of L+B were "
                          "computed (sparse eigsh); for symmetric L+B they decide Hurwitz, the "
                          "decay rate and the dt bound exactly")
-            return np.concatenate([lo, hi]).astype(np.complex128)
+            return np.concatenate([lo, hi]).astype(np.complex128), ""
         notes.append("large N, directed graph: sparse eigen-solvers are unreliable for "
                      "non-symmetric L+B (ARPACK often fails to converge); Hurwitz, the decay "
                      "rate and the dt bound were not computed -- use dense_limit to force a "
                      "dense solve")
-        return None
+        return None, ("sparse eigen-solvers are unreliable for a non-symmetric L+B; raise "
+                      "dense_limit to solve densely")
     except (ArpackError, ArpackNoConvergence, RuntimeError, ValueError) as exc:
         notes.append(f"large N: the sparse eigen-solver failed ({exc}); spectral quantities "
                      "were skipped")
-        return None
+        return None, f"the sparse eigen-solver failed ({exc})"
 
 
 def stability_report(
@@ -610,10 +614,18 @@ def stability_report(
         s = _m_eigs_from_lam(lams, k1, k2, compact=True)
         eig_m = _m_eigs_from_lam(lams, k1, k2, compact=False)
     else:
-        lams = _extreme_lams(g, symmetric, spanning, notes)
+        lams, why = _extreme_lams(g, symmetric, spanning, notes)
         s = None if lams is None else _m_eigs_from_lam(lams, k1, k2, compact=True)
         eig_m = None
         notes.append(f"N = {n} > {dense_limit}: eigenvalues of M not listed")
+        if s is None:
+            kind = "directed" if topology.directed else "undirected"
+            where = f"{kind} graph with {n} followers > dense_limit = {dense_limit}"
+            # a verdict the report cannot give is not a pass: ok must be False
+            problems.append(f"Hurwitz stability not decided: {where}; {why}")
+            if dt is not None:
+                problems.append(f"dt = {dt:g} s not checked against the stable-step bound: "
+                                f"{where}; {why}")
 
     hurwitz = rate = dt_max = dt_exp = None
     if s is not None:
@@ -634,8 +646,6 @@ def stability_report(
                 f"dt = {dt:g} s is too large: the update V += u dt, P += V dt is stable only "
                 f"for dt < {dt_max:.6g} s"
             )
-    elif dt is not None:
-        notes.append("dt was not checked (no spectral information)")
 
     lyap_ok = lyap_res = None
     if hurwitz is False:
