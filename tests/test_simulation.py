@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from orcaform.errors import InputError
 from orcaform.formation import ConsensusController
 from orcaform.orca import compute_velocities
 from orcaform.scenario import list_scenarios, load_scenario
@@ -188,3 +189,20 @@ def test_example_scripts_run(tmp_path: Path, capsys):
     assert summary["orca"]["collisions"] == 0 and summary["no-avoidance"]["collisions"] > 0
     assert (tmp_path / "orca-trajectories.png").stat().st_size > 10_000
     assert "min clearance" in capsys.readouterr().out
+
+
+def test_a_run_too_large_for_memory_is_refused_up_front():
+    import subprocess
+    import sys
+
+    sc = load_scenario("paper-1", {"duration": 1e9})
+    with pytest.raises(InputError, match="duration = 1e\\+09 s .* GiB"):
+        Simulation(sc).run()
+    # recording every k-th row shrinks the estimate accordingly
+    from orcaform.simulation import run_memory_estimate
+
+    assert run_memory_estimate(4, 4000, 1) > run_memory_estimate(4, 4000, 10) > 0
+    # and the CLI says so in one line, exit code 2
+    r = subprocess.run([sys.executable, "-m", "orcaform", "run", "paper-1", "--duration", "1e12",
+                        "--no-figures"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "duration" in r.stderr

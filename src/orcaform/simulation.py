@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .errors import InputError
 from .io import atomic_save_npz
 from .scenario import Scenario, load_scenario
 
@@ -224,8 +225,6 @@ class SimulationResult:
             return viz.plot_trajectories(self, **kw)
         if kind == "errors":
             return viz.plot_errors(self, **kw)
-        from .errors import InputError
-
         raise InputError(f"kind = {kind!r}: expected 'trajectories' or 'errors'")
 
 
@@ -249,6 +248,29 @@ def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.nd
         time_horizon_obst=a.time_horizon_obst,
         obstacles=scenario.obstacle_set(),
     )
+
+
+#: A run whose arrays would need more than this many bytes is refused up front (a clear error
+#: instead of a MemoryError after minutes of work).
+MAX_RUN_BYTES = 8 * 2**30
+
+
+def run_memory_estimate(n_agents: int, n_steps: int, record_every: int) -> int:
+    """Bytes a run holds: per-step leader/time tables plus the recorded ``(T, n, 2)`` arrays."""
+    per_step = 8 * 9  # time, step, phase, leader position/velocity/acceleration
+    rows = n_steps // record_every + 2
+    return (n_steps + 1) * per_step + rows * n_agents * 2 * 8 * 4
+
+
+def _check_memory(sc: Scenario) -> None:
+    need = run_memory_estimate(sc.n_agents, sc.n_steps, sc.record_every)
+    if need > MAX_RUN_BYTES:
+        raise InputError(
+            f"duration = {sc.duration:g} s at dt = {sc.dt:g} s is {sc.n_steps} steps; with "
+            f"record_every = {sc.record_every} the run needs about {need / 2**30:.3g} GiB "
+            f"(limit {MAX_RUN_BYTES / 2**30:g} GiB): shorten duration or raise dt or "
+            "record_every"
+        )
 
 
 class Simulation:
@@ -296,6 +318,7 @@ class Simulation:
         sc = self.scenario
         a = sc.agents
         n, dt, n_steps, every = sc.n_agents, sc.dt, sc.n_steps, sc.record_every
+        _check_memory(sc)
         rng = np.random.default_rng(sc.seed)
         steps_all = np.arange(n_steps + 1, dtype=np.int64)
         times_all = steps_all * dt
