@@ -147,7 +147,44 @@ def test_graph_without_spanning_tree_names_followers(tmp_path: Path, capsys):
     f = _variant(tmp_path, "edges = [[1, 2], [1, 3], [2, 4], [3, 4]]", "edges = [[1, 2], [3, 4]]")
     line = _one_line_error(capsys, ["run", f], "followers 3, 4 cannot be reached")
     assert "spanning tree" in line
-    _one_line_error(capsys, ["check", f], "followers 3, 4")
+
+
+def test_check_reports_a_graph_without_spanning_tree(tmp_path: Path, capsys):
+    """`check` is there to name the failing condition: a full report, exit code 1."""
+    f = _variant(tmp_path, "edges = [[1, 2], [1, 3], [2, 4], [3, 4]]", "edges = [[1, 2], [3, 4]]")
+    assert main(["check", f, "--json"]) == 1
+    out, err = capsys.readouterr()
+    rep = json.loads(out)
+    assert err == ""
+    assert rep["ok"] is False and rep["spanning_tree"] is False
+    assert rep["unreachable"] == [3, 4] and rep["hurwitz"] is False
+    assert any("followers 3, 4" in p for p in rep["problems"])
+    assert main(["check", f]) == 1
+    text = capsys.readouterr().out
+    assert "stability: PROBLEMS" in text and "unreachable followers: 3, 4" in text
+    # `run` still refuses it with one line naming the followers
+    _one_line_error(capsys, ["run", f, "--no-figures", "--no-progress"],
+                    "followers 3, 4 cannot be reached")  # fmt: skip
+
+
+def test_check_reports_gains_that_are_not_positive(tmp_path: Path, capsys):
+    f = _variant(tmp_path, "k1 = 1.5", "k1 = 0")
+    assert main(["check", f, "--json"]) == 1
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["ok"] is False and rep["k1"] == 0.0 and rep["spanning_tree"] is True
+    assert any("gain k1 = 0 <= 0" in p for p in rep["problems"])
+    f = _variant(tmp_path, "k2 = 3.5", "k2 = -3.5")
+    assert main(["check", f]) == 1
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and "gain k2 = -3.5 <= 0" in out
+    _one_line_error(capsys, ["run", f], "control.k2 = -3.5: expected a finite number > 0")
+    # the non-strict load for `check` keeps every other check: still one line, exit 2
+    f = _variant(tmp_path, "k1 = 1.5", 'k1 = "fast"')
+    _one_line_error(capsys, ["check", f], "control.k1 = 'fast': expected a finite number")
+    f = _variant(tmp_path, "radius = 0.3", "radius = 0.3\nradios = 0.3")
+    _one_line_error(capsys, ["check", f], "unknown key 'agents.radios'")
+    f = _variant(tmp_path, "edges = [[1, 2], [1, 3], [2, 4], [3, 4]]", "edges = [[1, 9]]")
+    _one_line_error(capsys, ["check", f], "graph.edges")
 
 
 def test_bad_options_are_one_line(capsys):

@@ -6,7 +6,9 @@
 ``orcaform sweep SWEEP``     a parameter sweep on Dask (``orcaform.sweep``)
 
 Every user mistake (unknown scenario, malformed file, bad value, graph without spanning
-tree, bad option) is one line on stderr and exit code 2, never a traceback.
+tree, bad option) is one line on stderr and exit code 2, never a traceback -- except that
+``check`` reports a graph without spanning tree and gains <= 0 in its stability report
+(exit code 1), since naming the failing condition is its job.
 """
 
 from __future__ import annotations
@@ -123,7 +125,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
     from .stability import stability_report
 
-    sc = load_scenario(args.scenario, {"dt": args.dt} if args.dt is not None else None)
+    # strict=False: a graph without spanning tree or a gain <= 0 is what the report is for
+    # (listed as problems, exit code 1), not a load error; malformed files still are (exit 2)
+    sc = load_scenario(args.scenario, {"dt": args.dt} if args.dt is not None else None,
+                       strict=False)  # fmt: skip
     if not sc.is_formation:
         raise OrcaformError(
             f"{args.scenario}: a goal scenario (pure ORCA) has no formation graph or gains to "

@@ -284,7 +284,10 @@ def _builtin_text(name: str) -> str | None:
 
 
 def load_scenario(
-    name_or_path: str | Path, overrides: Mapping[str, object] | None = None
+    name_or_path: str | Path,
+    overrides: Mapping[str, object] | None = None,
+    *,
+    strict: bool = True,
 ) -> Scenario:
     """Load, override and validate a scenario.
 
@@ -296,6 +299,11 @@ def load_scenario(
     overrides : mapping of str to object, optional
         Dotted keys and values applied on top of the file before validation, e.g.
         ``{"dt": 0.02, "collision_avoidance.enabled": False}``.
+    strict : bool
+        True (default): require a spanning tree rooted at the leader and gains
+        ``control.k1, control.k2 > 0``.  False skips exactly these two checks (any finite
+        gain is accepted), for ``orcaform check``, which reports them as stability problems;
+        every other check still applies.  Do not simulate a non-strict scenario.
 
     Returns
     -------
@@ -306,7 +314,8 @@ def load_scenario(
     ScenarioError
         Unknown name, unreadable or malformed file, unknown key, bad value.
     GraphError
-        The graph has no spanning tree rooted at the leader (names the unreachable followers).
+        The graph has no spanning tree rooted at the leader (names the unreachable followers;
+        only when ``strict``).
     """
     path = Path(name_or_path)
     if path.is_file():
@@ -331,7 +340,7 @@ def load_scenario(
         raw["name"] = path.stem if path.is_file() else str(name_or_path)
     if overrides:
         _apply_overrides(raw, overrides, source)
-    return scenario_from_dict(raw, source=source)
+    return scenario_from_dict(raw, source=source, strict=strict)
 
 
 def _apply_overrides(raw: dict, overrides: Mapping[str, object], source: str) -> None:
@@ -466,8 +475,11 @@ def _range_text(base: str, low: float | None, strict: bool, high: float | None) 
     return base + (" " + " and ".join(parts) if parts else "")
 
 
-def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenario:
-    """Validate a scenario given as a (TOML-shaped) dict; see :func:`load_scenario`."""
+def scenario_from_dict(
+    raw: Mapping[str, Any], source: str = "<dict>", *, strict: bool = True
+) -> Scenario:
+    """Validate a scenario given as a (TOML-shaped) dict; see :func:`load_scenario` (also for
+    ``strict``)."""
     c = _Checker(source)
     raw = copy.deepcopy(dict(raw))
     c.table("", raw, _TOP_KEYS)
@@ -509,8 +521,9 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
         for req in ("k1", "k2"):
             if req not in ctl:
                 raise ScenarioError(f"{source}: missing required key 'control.{req}'", key=req)
-        k1 = c.number("control.k1", ctl["k1"], low=0.0)
-        k2 = c.number("control.k2", ctl["k2"], low=0.0)
+        gain_low = 0.0 if strict else None  # non-strict: check reports gains <= 0 itself
+        k1 = c.number("control.k1", ctl["k1"], low=gain_low)
+        k2 = c.number("control.k2", ctl["k2"], low=gain_low)
         graph = _graph(c, raw["graph"], n)
         leader = _leader(c, raw["leader"])
         formation = _formation(c, raw["formation"], n)
@@ -534,7 +547,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
         source=source, raw=raw,
     )  # fmt: skip
     if graph is not None:
-        _check_graph(graph, n, source)
+        _check_graph(graph, n, source, require_spanning_tree=strict)
     if leader is not None:
         from .errors import InputError
 
@@ -724,13 +737,18 @@ def _build_topology(spec: GraphSpec, n: int) -> Any:
     return Topology(n, edges, b, weights=np.array(spec.weights), directed=spec.directed)
 
 
-def _check_graph(spec: GraphSpec, n: int, source: str) -> None:
-    """Build the topology once (its own checks, e.g. duplicate edges) and require a spanning
-    tree rooted at the leader, naming the followers it cannot reach."""
+def _check_graph(
+    spec: GraphSpec, n: int, source: str, *, require_spanning_tree: bool = True
+) -> None:
+    """Build the topology once (its own checks, e.g. duplicate edges) and (unless told
+    otherwise) require a spanning tree rooted at the leader, naming the followers it cannot
+    reach."""
     try:
         topo = _build_topology(spec, n)
     except GraphError as exc:
         raise GraphError(f"{source}: graph: {exc}") from None
+    if not require_spanning_tree:
+        return
     missing = list(topo.unreachable())
     if missing:
         ids = ", ".join(str(i) for i in missing)
