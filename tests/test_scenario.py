@@ -215,3 +215,19 @@ def test_leader_values_checked_by_the_leader_module():
     msg = _err({"leader.trajectory": "sine", "leader.amplitude": 1.0, "leader.period": 10.0,
                 "leader.velocity": [0.0, 0.0]})  # fmt: skip
     assert msg.startswith("builtin:paper-1: leader")
+
+
+@pytest.mark.parametrize(
+    "vertices, needle",
+    [
+        ([[1.0, -1.0], [2.0, -1.0], [2.0, -1.0], [1.0, -2.0]], "repeats a vertex"),
+        ([[1.0, 1.0], [2.0, 1.0], [1.0, 1.0]], "repeats a vertex"),  # last -> first
+        ([[1.0, 1.0]], "obstacles[1].vertices"),
+    ],
+)
+def test_bad_obstacle_polygons_are_rejected_at_load_naming_the_key(vertices, needle):
+    poly = [[-10.0, 10.0], [-8.0, 10.0], [-8.0, 12.0]]
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("blocks", {"obstacles": [{"vertices": poly}, {"vertices": vertices}]})
+    assert info.value.key == "obstacles[1].vertices"
+    assert needle in str(info.value) and "\n" not in str(info.value)

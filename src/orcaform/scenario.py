@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import GraphError, ScenarioError
+from .errors import GraphError, InputError, ScenarioError
 
 __all__ = [
     "AgentSpec",
@@ -719,8 +719,21 @@ def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
         if "vertices" not in ob:
             raise ScenarioError(f"{c.source}: missing key '{key}.vertices'",
                                 key=f"{key}.vertices")  # fmt: skip
-        out.append(c.points(f"{key}.vertices", ob["vertices"], min_len=2))
+        pts = c.points(f"{key}.vertices", ob["vertices"], min_len=2)
+        _check_polygon(pts, f"{key}.vertices", c.source)
+        out.append(pts)
     return tuple(out)
+
+
+def _check_polygon(pts: np.ndarray, key: str, source: str) -> None:
+    """Reject a polygon ``Obstacles`` would reject, at load time and naming the key."""
+    from .orca.obstacles import Obstacles
+
+    try:
+        Obstacles([pts])
+    except InputError as exc:
+        detail = str(exc).removeprefix("polygons[0]").lstrip(" :")
+        raise ScenarioError(f"{source}: {key}: {detail}", key=key) from None
 
 
 # --------------------------------------------------------------------------- graph
