@@ -209,6 +209,18 @@ def test_out_is_a_file(tmp_path: Path, capsys):
     _one_line_error(capsys, ["run", "paper-1", "--out", str(f)], "not a folder")
 
 
+def test_unwritable_out_fails_before_simulating(tmp_path: Path, capsys, monkeypatch):
+    import orcaform.simulation
+
+    def boom(*a, **k):
+        raise AssertionError("the simulation must not start")
+
+    monkeypatch.setattr(orcaform.simulation.Simulation, "run", boom)
+    f = tmp_path / "file"
+    f.write_text("x")
+    _one_line_error(capsys, ["run", "paper-1", "--out", str(f / "sub")], "cannot write there")
+
+
 def test_sweep_subcommand_forwards_arguments(monkeypatch, capsys):
     import orcaform.sweep
 

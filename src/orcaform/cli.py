@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -166,6 +167,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / sc.name
     if out.exists() and not out.is_dir():
         raise OrcaformError(f"--out {str(out)!r}: exists and is not a folder")
+    # Fail before the simulation, not after it, when the folder cannot be written.
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=out, prefix=".orcaform-probe-")
+        probe.close()
+    except OSError as exc:
+        raise OrcaformError(f"--out {str(out)!r}: cannot write there ({exc.strerror})") from None
 
     if sc.is_formation:
         from .stability import stability_report
