@@ -116,7 +116,7 @@ def test_obstacle_clearance_signs_by_hand():
 
 
 def _fake(positions, velocities=None, *, leader=None, offsets=None, dt=1.0, change_times=(),
-          name="paper-1", radius=0.3):  # fmt: skip
+          name="paper-1", radius=0.3, leader_velocity=None):  # fmt: skip
     pos = np.asarray(positions, dtype=np.float64)
     T, n = pos.shape[:2]
     sc = load_scenario(name, {"dt": dt, "duration": dt * (T - 1)})
@@ -125,7 +125,8 @@ def _fake(positions, velocities=None, *, leader=None, offsets=None, dt=1.0, chan
         scenario=sc, time=np.arange(T) * dt, step=np.arange(T), positions=pos, velocities=vel,
         pref_velocities=vel.copy(),
         leader_position=np.zeros((T, 2)) if leader is None else np.asarray(leader, float),
-        leader_velocity=np.zeros((T, 2)),
+        leader_velocity=(np.zeros((T, 2)) if leader_velocity is None
+                         else np.asarray(leader_velocity, float)),
         offsets=np.zeros((T, n, 2)) if offsets is None else np.asarray(offsets, float),
         radius=np.full(n, radius), collision_avoidance=True,
         change_times=np.asarray(change_times, dtype=float),
@@ -208,6 +209,40 @@ def test_deadlock_detection_reports_who_and_when():
     vel[:, 3, 0] = 0.2
     m = compute_metrics(_fake(pos, vel, offsets=offs), deadlock_time=5.0)
     assert m["deadlock_agents"] == [2]
+
+
+def test_deadlock_is_measured_relative_to_a_moving_slot():
+    # The leader moves at 0.2 m/s along x, so every slot does too.  Agent 2 is jammed 3 m behind
+    # its slot and drifts with the leader: its own speed (0.2 m/s) is far above the 0.05 m/s
+    # threshold, yet it does not gain on its slot -- a deadlock.  Agent 3 is 3 m off too but
+    # closes in at 0.5 m/s relative to the slot (not stuck while it moves).
+    T = 21
+    slot = np.array([[-5.0, -5], [5, -5], [-5, 5], [5, 5]])
+    v_l = np.array([0.2, 0.0])
+    t = np.arange(T, dtype=float)
+    leader = t[:, None] * v_l
+    offs = np.repeat(slot[None], T, axis=0)
+    pos = leader[:, None, :] + offs
+    vel = np.repeat(np.repeat(v_l[None, None], T, axis=0), 4, axis=1).copy()
+    pos[:, 1, 0] -= 3.0  # agent 2: 3 m behind, same velocity as the slot for 20 s
+    pos[:, 2, 0] -= 3.0
+    vel[:, 2, 0] += 0.5  # agent 3: relative speed 0.5 m/s (pos kept simple: error stays 3 m)
+    # agent 4 stops dead 3 m behind its slot (pressed against a wall): still in the world frame
+    pos[:, 3] = pos[0, 3] - [3.0, 0.0]
+    vel[:, 3] = 0.0
+    lv = np.repeat(v_l[None], T, axis=0)
+    m = compute_metrics(_fake(pos, vel, leader=leader, offsets=offs, leader_velocity=lv),
+                        deadlock_time=5.0)  # fmt: skip
+    assert m["deadlock"] is True
+    assert m["deadlock_agents"] == [2, 4]
+    assert m["deadlock_episodes"] == [
+        {"agent": 2, "start": 0.0, "end": 20.0},
+        {"agent": 4, "start": 0.0, "end": 20.0},
+    ]
+    assert m["deadlock_unresolved_agents"] == [2, 4]
+    # the same run with a (wrongly) still leader: agent 2 moves relative to it, so not stuck
+    m0 = compute_metrics(_fake(pos, vel, leader=leader, offsets=offs), deadlock_time=5.0)
+    assert m0["deadlock_agents"] == [4]
 
 
 def test_metrics_tolerances_from_the_scenario_table():

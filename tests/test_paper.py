@@ -81,3 +81,20 @@ def test_paper_runs_are_reproducible(name):
     a, _ = _run(name, True)
     b = Simulation(load_scenario(name)).run()
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_paper1_short_horizon_jams_the_swap_and_the_deadlock_is_reported():
+    # With a 0.5 s horizon the diagonal swap jams: the four followers stay 5.6-10.3 m from their
+    # slots from t ~ 103 s to the end while drifting along with the moving leader (~0.2 m/s),
+    # so only a "nearly still relative to the slot" criterion catches it (docs/paper.md).
+    res = Simulation(load_scenario("paper-1", {"agents.time_horizon": 0.5})).run()
+    m = compute_metrics(res)
+    err = np.hypot(*np.moveaxis(res.formation_error, -1, 0))
+    assert err[-1].min() > 5.0  # independent of the metric: the square never re-forms
+    assert m["deadlock"] is True
+    assert m["deadlock_agents"] == [1, 2, 3, 4]
+    assert 100.0 < m["deadlock_first_time"] < 110.0
+    assert m["deadlock_unresolved_agents"] == [1, 2, 3, 4]
+    # the jammed agents do move in the world frame: the old own-speed test would miss them
+    k = res.time > 110.0
+    assert np.hypot(res.velocities[k, :, 0], res.velocities[k, :, 1]).min() > 0.05

@@ -24,8 +24,13 @@ scenario sets ``record_every > 1``).  Keys:
 (m/s); ``peak_acceleration`` (m/s², largest ``|dV| / dt`` between rows).
 ``deadlock``
     True when some agent is farther than ``deadlock_distance`` from its slot (goal) and
-    moves slower than ``deadlock_speed`` for longer than ``deadlock_time``: ORCA's known
-    failure in symmetric crowds, or an agent pressed head-on against an obstacle.
+    is nearly still -- relative to its slot, ``|V_i - V_slot| < deadlock_speed``, or
+    relative to the world, ``|V_i| < deadlock_speed`` -- for longer than ``deadlock_time``:
+    ORCA's known failure in symmetric crowds, or an agent pressed head-on against an
+    obstacle.  ``V_slot`` is the recorded leader velocity in formation scenarios (the
+    offsets are constant within a phase, so the slot moves with the leader: an agent jammed
+    behind a moving leader drifts along with it, while one pressed against an obstacle
+    stops dead) and 0 for goals, where the two tests are the same.
     ``deadlock_agents`` (1-based), ``deadlock_first_time`` and ``deadlock_episodes``
     (``agent, start, end`` of each such stretch) say which and when;
     ``deadlock_unresolved_agents`` are those still stuck at the end of the run.
@@ -337,8 +342,19 @@ def compute_metrics(
     else:
         out["peak_acceleration"] = 0.0
 
-    # ---- deadlock: far from the slot (goal) and nearly still, for long enough
-    stuck = (err > dl_dist) & (speed < dl_speed)
+    # ---- deadlock: far from the slot (goal) and nearly still, for long enough.  "Still" is
+    # either relative to the slot or to the (static) world.  The slot P_L + H_i moves with the
+    # leader (offsets are constant within a phase): an agent jammed among its neighbours behind
+    # a moving leader drifts at V_L and is still only relative to its slot; an agent pressed
+    # against an obstacle stops dead (|V| ~ 0) while its slot moves on.  Goals do not move
+    # (V_slot = 0): both tests coincide and goal scenarios keep the own-speed criterion.
+    if sc.is_formation:
+        rel = vel - result.leader_velocity[:, None, :]
+        rel_speed = np.hypot(rel[..., 0], rel[..., 1])  # (T, n), m/s
+        still = (rel_speed < dl_speed) | (speed < dl_speed)
+    else:
+        still = speed < dl_speed
+    stuck = (err > dl_dist) & still
     episodes = []
     for i in range(n):
         for a, b in _runs(stuck[:, i]):
