@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._checks import finite_number as _number
 from .errors import InputError
 
 __all__ = [
@@ -60,22 +61,6 @@ def _vec2(value: Any, name: str) -> np.ndarray:
     if v.shape != (2,) or not np.all(np.isfinite(v)):
         raise InputError(f"{name}: expected a finite 2-vector [x, y], got {value!r}")
     return v
-
-
-def _number(value: Any, name: str, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool):
-        raise InputError(f"{name}: expected a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name}: expected a number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise InputError(f"{name}: expected a finite number, got {value!r}")
-    if positive and x <= 0:
-        raise InputError(f"{name}: expected a number > 0, got {value!r}")
-    if nonneg and x < 0:
-        raise InputError(f"{name}: expected a number >= 0, got {value!r}")
-    return x
 
 
 def _times(t: ArrayLike) -> tuple[np.ndarray, bool]:

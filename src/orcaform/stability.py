@@ -29,6 +29,7 @@ import scipy.sparse as sp
 from numpy.polynomial import polynomial as npoly
 from numpy.typing import ArrayLike
 
+from ._checks import finite_number as _gain
 from .errors import InputError
 from .graph import Topology
 
@@ -65,18 +66,6 @@ def _lb(g: GraphLike | ArrayLike) -> sp.csr_matrix:
     if not np.all(np.isfinite(m.data)):
         raise InputError("G: L + B has non-finite entries")
     return m
-
-
-def _gain(value: Any, name: str) -> float:
-    if isinstance(value, bool):
-        raise InputError(f"{name}: expected a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name}: expected a number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise InputError(f"{name}: expected a finite number, got {value!r}")
-    return x
 
 
 def _dt(value: Any) -> float:

@@ -133,6 +133,21 @@ def _occupancy(positions, stride, x0, y0, inv_h, counts):
 
 
 @njit(**KERNEL_FLAGS)
+def _bounding_box(positions):
+    """``(x_min, x_max, y_min, y_max)`` of ``positions`` (n >= 1, (n, 2))."""
+    x0 = positions[0, 0]
+    x1 = x0
+    y0 = positions[0, 1]
+    y1 = y0
+    for i in range(positions.shape[0]):
+        x0 = min(x0, positions[i, 0])
+        x1 = max(x1, positions[i, 0])
+        y0 = min(y0, positions[i, 1])
+        y1 = max(y1, positions[i, 1])
+    return x0, x1, y0, y1
+
+
+@njit(**KERNEL_FLAGS)
 def choose_cell_size(positions, neighbor_dist, max_neighbors):
     """Pick the grid cell size (m) for :func:`build_grid`.
 
@@ -185,15 +200,7 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
         h = _median(nd, j)
     k_mean = k_sum / searching
 
-    x0 = positions[0, 0]
-    x1 = x0
-    y0 = positions[0, 1]
-    y1 = y0
-    for i in range(n):
-        x0 = min(x0, positions[i, 0])
-        x1 = max(x1, positions[i, 0])
-        y0 = min(y0, positions[i, 1])
-        y1 = max(y1, positions[i, 1])
+    x0, x1, y0, y1 = _bounding_box(positions)
     extent = max(x1 - x0, y1 - y0)
     min_h = extent / 2.0**30
     if h > extent and extent > 0.0:
@@ -291,15 +298,7 @@ def build_grid_into(positions, h, iwork, fwork):
         Scratch; overwritten (rows 0 and 1 hold ``sx, sy``).
     """
     n = positions.shape[0]
-    x0 = positions[0, 0]
-    x1 = x0
-    y0 = positions[0, 1]
-    y1 = y0
-    for i in range(n):
-        x0 = min(x0, positions[i, 0])
-        x1 = max(x1, positions[i, 0])
-        y0 = min(y0, positions[i, 1])
-        y1 = max(y1, positions[i, 1])
+    x0, x1, y0, y1 = _bounding_box(positions)
     inv_h = 1.0 / h
     nx = np.int64(math.floor((x1 - x0) * inv_h)) + 1
     ny = np.int64(math.floor((y1 - y0) * inv_h)) + 1

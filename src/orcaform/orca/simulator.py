@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
-from .api import _count_array, _param_array, compute_velocities
+from .api import _count_array, _param_array, _scalar, compute_velocities
 from .obstacles import Obstacles
 
 __all__ = ["Simulator"]
@@ -61,7 +61,7 @@ class Simulator:
     """
 
     def __init__(self, time_step: float, **agent_defaults: Any):
-        self.time_step = _positive_scalar(time_step, "time_step")
+        self.time_step = _scalar(time_step, "time_step")
         self._defaults: dict[str, Any] = dict(AGENT_DEFAULTS)
         self._defaults["velocity"] = (0.0, 0.0)
         self._defaults.update(self._check_keys(agent_defaults, "agent_defaults"))
@@ -225,16 +225,6 @@ class Simulator:
     def obstacles(self) -> Obstacles | None:
         """The processed obstacles (None before :meth:`process_obstacles` or without any)."""
         return self._obstacles
-
-
-def _positive_scalar(value: Any, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a real number > 0, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0.0):
-        raise InputError(f"{name} must be finite and > 0, got {value!r}")
-    return x
 
 
 def _vector(value: Any, name: str) -> np.ndarray:
