@@ -23,23 +23,29 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def _find_reference_dir() -> Path:
-    env = os.environ.get("ORCAFORM_RVO2_REFERENCE")
-    candidates = [Path(env)] if env else []
-    candidates += [
-        REPO_ROOT.parent / "shared" / "reference" / "rvo2",
-        REPO_ROOT / "shared" / "reference" / "rvo2",
-    ]
-    for c in candidates:
-        if (c / "README.md").is_file():
-            return c
-    raise FileNotFoundError(
-        "RVO2 reference data not found; looked in "
-        + ", ".join(str(c) for c in candidates)
-        + " (set ORCAFORM_RVO2_REFERENCE to the folder holding NAME.json / NAME.csv.gz)"
-    )
+DATA_DIR = REPO_ROOT / "tests" / "data"
+"""Reference outputs of the C++ libraries, copied into the repository (``rvo2/``, ``avo2/``,
+``rvo2-3d/``, each with the README that describes its format and tolerances), so that the
+suite needs nothing outside the clone."""
+
+
+def _find_reference_dir(name: str = "rvo2") -> Path:
+    path = DATA_DIR / name
+    if not (path / "README.md").is_file():
+        raise FileNotFoundError(f"reference data {name!r} missing: expected {path}/README.md")
+    return path
 
 
 @pytest.fixture(scope="session")
 def rvo2_reference_dir() -> Path:
     return _find_reference_dir()
+
+
+@pytest.fixture(scope="session")
+def avo2_reference_dir() -> Path:
+    return _find_reference_dir("avo2")
+
+
+@pytest.fixture(scope="session")
+def rvo2_3d_reference_dir() -> Path:
+    return _find_reference_dir("rvo2-3d")
