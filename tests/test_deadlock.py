@@ -1,9 +1,11 @@
 """ORCA's known failure, detected and reported: RVO2's own circle32 reference freezes in a ring.
 
 The set-up is exactly symmetric, so every agent's ORCA problem is a rotated copy of every
-other's and no agent ever gets round its neighbours.  Our float64 rollout follows RVO2's float32
-trajectory (the reference README: within 2.2e-3 over all 1000 steps), so it must freeze too --
-and the metrics must say so, naming the agents and when.
+other's and no agent ever gets round its neighbours.  With the jam resolution off (the fidelity
+switch) our float64 rollout follows RVO2's float32 trajectory (the reference README: within
+2.2e-3 over all 1000 steps), so it must freeze too -- and the metrics must say so, naming the
+agents and when.  With the default resolution the same ring gets through
+(tests/test_deadlock_resolution.py has the mechanisms).
 """
 
 from __future__ import annotations
@@ -20,13 +22,18 @@ from orcaform.scenario import scenario_from_dict
 
 @pytest.fixture(scope="module")
 def circle32(rvo2_reference_dir):
+    return _circle32(rvo2_reference_dir, "off")
+
+
+def _circle32(rvo2_reference_dir, deadlock, duration=None):
     meta = json.loads((rvo2_reference_dir / "circle32.json").read_text())
     ag = meta["agents"]
     f32 = lambda x: np.float32(x).item()  # noqa: E731  (the reference's exact float32 values)
     raw = {
         "name": "circle32",
+        "collision_avoidance": {"deadlock": deadlock},
         "dt": f32(meta["time_step"]),
-        "duration": f32(meta["time_step"]) * meta["steps"],
+        "duration": duration or f32(meta["time_step"]) * meta["steps"],
         "agents": {
             "positions": [[f32(c) for c in a["position"]] for a in ag],
             "goals": [[f32(c) for c in a["goal"]] for a in ag],
@@ -66,3 +73,15 @@ def test_circle32_deadlock_is_reported_with_agents_and_time(circle32):
     # the agents meet at about step 600 (t = 150 s) and freeze afterwards
     assert 150.0 < m["deadlock_first_time"] < meta["steps"] * meta["time_step"]
     assert m["collisions"] == 0 and m["min_clearance"] >= 0.0
+
+
+def test_circle32_gets_through_with_the_default_resolution(rvo2_reference_dir):
+    # the freeze happens ~190 m from the goals: 600 s leave time to walk there at 1 m/s
+    meta, res, _ = _circle32(rvo2_reference_dir, "resolve", duration=600.0)
+    goals = np.array([a["goal"] for a in meta["agents"]])
+    m = compute_metrics(res)
+    # same run as the reference until the freeze; then jammed agents turn right (the float32
+    # start is not quite symmetric: some are freed by their neighbours' turns, some escalate)
+    assert m["deadlock_resolution"]["episodes"] >= meta["num_agents"] // 2
+    assert m["deadlock_unresolved_agents"] == []
+    assert np.hypot(*(res.positions[-1] - goals).T).max() < 1.0

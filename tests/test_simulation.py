@@ -178,7 +178,8 @@ def test_example_scenarios_run(path):
         assert 30.0 < m["deadlock_first_time"] < 45.0
         assert m["deadlock_unresolved_agents"] == []  # freed when the leader turns
     else:
-        assert not m["deadlock"]
+        # jams may happen (ring24, triangle_swap ship one), but none is left at the end
+        assert m["deadlock_unresolved_agents"] == []
 
 
 def test_example_scripts_run(tmp_path: Path, capsys):

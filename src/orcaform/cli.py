@@ -259,6 +259,16 @@ def format_summary(m: dict[str, Any]) -> str:
     else:
         dl = "no"
     rows.append(("deadlock", dl))
+    res = m.get("deadlock_resolution")
+    if res is not None:
+        if res["episodes"]:
+            mech = ", ".join(f"{k} {v}" for k, v in sorted(res["by_mechanism"].items()))
+            txt = (f"{res['episodes']} jam episodes of {len(res['agents'])} agents from "
+                   f"t = {res['first_time']:g} s ({mech}), {res['cleared']} cleared, "
+                   f"steering in {res['active_steps']} steps")  # fmt: skip
+        else:
+            txt = "on, no jam detected"
+        rows.append(("jam resolution", txt))
     head = (f"{m['scenario']}: {m['n_agents']} agents, {m['n_steps']} steps of {m['dt']:g} s, "
             f"{ca}, wall time {m['wall_time']:.2f} s")  # fmt: skip
     width = max(len(k) for k, _ in rows)

@@ -36,6 +36,7 @@ __all__ = [
     "circle",
     "grid",
     "line",
+    "optimal_assignment",
     "permute",
     "square",
     "tracking_errors",
@@ -165,6 +166,50 @@ def permute(offsets: ArrayLike, order: Sequence[int]) -> np.ndarray:
             sorted(idx.tolist()) != list(range(1, n + 1)):
         raise InputError(f"order: expected a permutation of the ids 1..{n}, got {order!r}")
     return h[idx - 1].copy()
+
+
+def optimal_assignment(relative_positions: ArrayLike, offsets: ArrayLike) -> np.ndarray:
+    """Assign followers to slots so that the sum of squared distances is least.
+
+    Parameters
+    ----------
+    relative_positions : array_like, shape (N, 2)
+        Follower positions relative to the leader, ``P_i - P_L`` (m).
+    offsets : array_like, shape (N, 2)
+        The slots ``H`` of the new formation (m).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        The slots reordered: row i is the slot follower i takes.  Among assignments of equal
+        cost the one keeping the given order wins (ties broken toward ``offsets`` as given), so
+        a formation that already fits keeps its order.
+
+    Notes
+    -----
+    Squared distances make the straight-line paths of an optimal assignment cross no more
+    than needed (two crossing paths can be uncrossed at lower cost, by the triangle
+    inequality), which is why this option avoids the jams of crossing swaps.  Solved by
+    ``scipy.optimize.linear_sum_assignment`` (O(N^3)); it runs once per formation change.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> h = np.array([[-5.0, -5.0], [5.0, -5.0], [-5.0, 5.0], [5.0, 5.0]])
+    >>> optimal_assignment(h, h[::-1]).tolist() == h.tolist()   # the diagonal swap undone
+    True
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    p = as_offsets(relative_positions, name="relative_positions")
+    h = as_offsets(offsets, p.shape[0])
+    diff = p[:, None, :] - h[None, :, :]
+    cost = np.einsum("ijk,ijk->ij", diff, diff)
+    # prefer the given slot on (near-)ties: a tiny bonus on the diagonal, far below any
+    # real cost difference between assignments (relative 1e-12 of the total)
+    cost[np.diag_indices_from(cost)] -= 1e-12 * max(float(cost.max()), 1.0)
+    rows, cols = linear_sum_assignment(cost)
+    return h[cols[np.argsort(rows)]].copy()
 
 
 # --------------------------------------------------------------------------- schedules

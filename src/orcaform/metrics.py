@@ -35,6 +35,15 @@ scenario sets ``record_every > 1``).  Keys:
     (``agent, start, end`` of each such stretch) say which and when;
     ``deadlock_unresolved_agents`` are those still stuck at the end of the run.
 
+``deadlock_resolution``
+    What the jam resolver (:mod:`orcaform.deadlock`) did, ``None`` when it was off:
+    ``episodes`` (how many times an agent was found jammed), ``cleared`` (episodes after which
+    the agent got through), ``gave_up`` (episodes after which it rested), ``by_mechanism``
+    (``side``: the consistent right turn, ``perturb``: the seeded random turn),
+    ``active_steps`` (steps in which some agent steered to a detour), ``agents`` (1-based),
+    ``first_time``, and ``log``: the first 100 episodes as ``agent, detected, mechanism,
+    action_end, cleared, gave_up`` (times in s; ``log_truncated`` when there were more).
+
 Tolerances come from the scenario's ``[metrics]`` table (defaults in
 ``orcaform.scenario.METRICS_DEFAULTS``) or the keyword arguments.
 """
@@ -372,5 +381,27 @@ def compute_metrics(
     out["deadlock_criteria"] = {
         "distance": float(dl_dist), "speed": float(dl_speed), "time": float(dl_time),
     }  # fmt: skip
+    out["deadlock_resolution"] = _resolution(getattr(result, "deadlock_log", None))
     out["wall_time"] = float(result.wall_time)
     return out
+
+
+def _resolution(log: dict[str, Any] | None) -> dict[str, Any] | None:
+    """What the jam resolver did (``None`` when it was off): counts, then the episodes."""
+    if log is None:
+        return None
+    eps = log["episodes"]
+    by_mech: dict[str, int] = {}
+    for e in eps:
+        by_mech[e["mechanism"]] = by_mech.get(e["mechanism"], 0) + 1
+    return {
+        "episodes": int(log["count"]),
+        "cleared": sum(e["cleared"] is not None for e in eps),
+        "gave_up": sum(e["gave_up"] is not None for e in eps),
+        "by_mechanism": by_mech,
+        "active_steps": int(log["active_steps"]),
+        "agents": sorted({e["agent"] for e in eps}),
+        "first_time": eps[0]["detected"] if eps else None,
+        "log": eps[:_MAX_EPISODES],
+        "log_truncated": len(eps) > _MAX_EPISODES or int(log["count"]) > len(eps),
+    }

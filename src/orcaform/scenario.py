@@ -51,6 +51,10 @@ METRICS_DEFAULTS: dict[str, float] = {
     "deadlock_time": 5.0,  # s: for longer than this
 }
 
+#: Values of ``[collision_avoidance] deadlock`` and ``[formation] assignment``.
+DEADLOCK_MODES = ("resolve", "off")
+ASSIGNMENT_MODES = ("fixed", "optimal")
+
 _TOP_KEYS = {
     "name", "description", "dt", "duration", "seed", "record_every",
     "agents", "control", "graph", "leader", "formation", "collision_avoidance",
@@ -138,10 +142,15 @@ class LeaderSpec:
 
 @dataclass(frozen=True)
 class FormationSpec:
-    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``."""
+    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``.
+
+    ``assignment`` is ``"fixed"`` (follower i takes slot i of every change, as the paper) or
+    ``"optimal"`` (at each change the followers are assigned to the new slots so that the sum
+    of squared distances is least; see :func:`orcaform.formation.optimal_assignment`)."""
 
     offsets: np.ndarray
     changes: tuple[tuple[float, np.ndarray], ...] = ()
+    assignment: str = "fixed"
 
 
 @dataclass(frozen=True)
@@ -177,6 +186,9 @@ class Scenario:
     formation : FormationSpec or None
     collision_avoidance : bool
         ``False`` gives pure formation control (``v_new = v_pref``).
+    deadlock : str
+        ``"resolve"`` (default: jams are detected and broken, :mod:`orcaform.deadlock`) or
+        ``"off"`` (plain RVO2 behaviour).  Only acts when ``collision_avoidance`` is on.
     obstacles : tuple of ndarray (k, 2)
         Obstacle polygons (counter-clockwise = solid).
     metrics : MetricsSpec
@@ -201,6 +213,7 @@ class Scenario:
     collision_avoidance: bool
     obstacles: tuple[np.ndarray, ...]
     metrics: MetricsSpec
+    deadlock: str = "resolve"
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
@@ -528,8 +541,13 @@ def scenario_from_dict(
         leader = _leader(c, raw["leader"])
         formation = _formation(c, raw["formation"], n)
 
-    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
+    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}),
+                 {"enabled", "deadlock"})  # fmt: skip
     enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
+    deadlock = ca.get("deadlock", "resolve")
+    if deadlock not in DEADLOCK_MODES:
+        raise c.fail("collision_avoidance.deadlock", deadlock,
+                     " or ".join(repr(m) for m in DEADLOCK_MODES))  # fmt: skip
 
     obstacles = _obstacles(c, raw.get("obstacles", []))
     mt = c.table("metrics", raw.get("metrics", {}), set(METRICS_DEFAULTS))
@@ -544,7 +562,7 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        source=source, raw=raw,
+        deadlock=deadlock, source=source, raw=raw,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)
@@ -687,7 +705,11 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
 
 def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
     # Changes after the end are allowed (they never happen): `--duration` may shorten a run.
-    f = c.table("formation", value, {"offsets", "changes"})
+    f = c.table("formation", value, {"offsets", "changes", "assignment"})
+    assignment = f.get("assignment", "fixed")
+    if assignment not in ASSIGNMENT_MODES:
+        raise c.fail("formation.assignment", assignment,
+                     " or ".join(repr(m) for m in ASSIGNMENT_MODES))  # fmt: skip
     if "offsets" not in f:
         raise ScenarioError(f"{c.source}: missing required key 'formation.offsets'",
                             key="formation.offsets")  # fmt: skip
@@ -706,7 +728,7 @@ def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
         t = c.number(f"{key}.time", ch["time"], low=last)
         changes.append((t, c.points(f"{key}.offsets", ch["offsets"], n)))
         last = t
-    return FormationSpec(offsets=offsets, changes=tuple(changes))
+    return FormationSpec(offsets=offsets, changes=tuple(changes), assignment=assignment)
 
 
 def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:

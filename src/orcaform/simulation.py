@@ -125,6 +125,9 @@ class SimulationResult:
         Whether ORCA was on.
     change_times : ndarray, shape (c,)
         Times (s) at which the formation changed.
+    deadlock_log : dict or None
+        What the jam resolver did (:meth:`orcaform.deadlock.JamResolver.summary`); ``None``
+        when it was off.
     """
 
     scenario: Scenario
@@ -140,6 +143,7 @@ class SimulationResult:
     collision_avoidance: bool
     change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wall_time: float = 0.0
+    deadlock_log: dict[str, Any] | None = None
 
     @property
     def n_agents(self) -> int:
@@ -250,6 +254,18 @@ def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.nd
     )
 
 
+_ZERO2 = np.zeros(2)
+
+
+def _jam_resolver(scenario: Scenario) -> Any:
+    """The scenario's :class:`~orcaform.deadlock.JamResolver`, or None when it is off."""
+    if scenario.deadlock != "resolve" or not scenario.collision_avoidance:
+        return None
+    from .deadlock import JamResolver
+
+    return JamResolver(scenario.n_agents, scenario.dt, seed=scenario.seed)
+
+
 #: A run whose arrays would need more than this many bytes is refused up front (a clear error
 #: instead of a MemoryError after minutes of work).
 MAX_RUN_BYTES = 8 * 2**30
@@ -346,13 +362,30 @@ class Simulation:
             pref_speed = a.pref_speed if a.pref_speed is not None else a.max_speed
             change_times = np.zeros(0)
 
-        def preferred(k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        jam = _jam_resolver(sc)  # None unless [collision_avoidance] deadlock = "resolve"
+
+        def preferred(k: int, p: np.ndarray, v: np.ndarray, final: bool = False) -> np.ndarray:
             if sc.is_formation:
-                h = phase_offsets[phase_of_step[k]]
-                u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
-                vp = v + np.asarray(u, dtype=np.float64) * dt
+                ph = phase_of_step[k]
+                new_phase = k > 0 and ph != phase_of_step[k - 1]
+                if new_phase and sc.formation.assignment == "optimal" and not final:
+                    from .formation import optimal_assignment
+
+                    phase_offsets[ph] = optimal_assignment(p - lp_all[k], phase_offsets[ph])
+                h = phase_offsets[ph]
+                u = np.asarray(controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k]),
+                               dtype=np.float64)  # fmt: skip
+                vp = v + u * dt
+                if jam is not None and not final:
+                    err = p - lp_all[k] - h
+                    if jam.update(k, err, reset=new_phase).any():
+                        jam.steer(vp, err, lv_all[k], a.max_speed, 1.0 / jam.params.hold, dt)
             else:
                 vp = goal_velocities(p, a.goals, pref_speed, dt)
+                if jam is not None and not final:
+                    err = p - a.goals
+                    if jam.update(k, err).any():
+                        jam.steer(vp, err, _ZERO2, pref_speed, np.inf, dt)
             if a.pref_noise > 0.0:
                 # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
                 draw = rng.random((n, 2))
@@ -383,7 +416,7 @@ class Simulation:
             p = p + v_new * dt
             if bar is not None and (k + 1) % 100 == 0:
                 bar.update(100)
-        pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
+        pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v, final=True)
         if bar is not None:
             bar.update(n_steps - bar.n)
             bar.close()
@@ -403,6 +436,7 @@ class Simulation:
             collision_avoidance=sc.collision_avoidance,
             change_times=change_times,
             wall_time=_time.perf_counter() - t_start,
+            deadlock_log=None if jam is None else jam.summary(dt),
         )
 
 
