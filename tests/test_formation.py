@@ -101,7 +101,9 @@ def test_bad_offsets():
     with pytest.raises(InputError, match="expected 4 offsets .* got 3"):
         as_offsets(np.zeros((3, 2)), 4)
     with pytest.raises(InputError, match="shape"):
-        as_offsets(np.zeros((3, 3)))
+        as_offsets(np.zeros((3, 4)))  # 2-D and 3-D offsets are fine, 4-D is not
+    with pytest.raises(InputError, match="shape"):
+        as_offsets(np.zeros((3, 3)), dim=2)
     with pytest.raises(InputError, match="follower 2"):
         as_offsets([[0, 0], [np.nan, 1]])
     with pytest.raises(InputError, match="spacing"):

@@ -111,7 +111,7 @@ def test_waypoints_loop():
 
 
 def test_registry_lists_the_scenario_kinds():
-    assert set(LEADER_KINDS) == {"static", "line", "sine", "circle", "waypoints"}
+    assert set(LEADER_KINDS) == {"static", "line", "sine", "circle", "helix", "waypoints"}
     assert np.all(make_leader("static").position(3.0) == 0.0)
     np.testing.assert_allclose(make_leader("line", velocity=[1, 0]).position(2.0), [2, 0])
 
@@ -127,7 +127,9 @@ def test_registry_lists_the_scenario_kinds():
         ("sine", {"velocity": [1, 0], "amplitude": 1, "period": 0}, "period: expected"),
         ("circle", {"radius": -1, "period": 2}, "radius: expected a number > 0, got -1"),
         ("circle", {"radius": 1, "period": 2, "clockwise": "yes"}, "clockwise"),
-        ("line", {"velocity": [1, 2, 3]}, "velocity: expected a finite 2-vector"),
+        ("line", {"velocity": [1, 2, 3, 4]}, "velocity: expected a finite 2- or 3-vector"),
+        ("line", {"velocity": [1, 2, 3], "start": [0, 0]}, "start: expected a finite 3-vector"),
+        ("helix", {"radius": 1, "period": 2, "center": [0, 0]}, "center: expected a finite"),
         ("line", {"velocity": "fast"}, "velocity"),
         ("static", {"start": [float("nan"), 0]}, "start"),
         ("waypoints", {"points": [[0, 0]], "speed": 1}, "at least 2 waypoints"),

@@ -1,6 +1,9 @@
 """Formation shapes, formation schedules and the consensus formation controller.
 
-Offsets ``H`` (n, 2) (m) are the desired positions of followers 1..n relative to the leader.
+Offsets ``H`` (n, d) (m) are the desired positions of followers 1..n relative to the leader,
+in the plane (``d = 2``) or in space (``d = 3``: the consensus law and its stability do not
+depend on the dimension, ``M (x) I_d``).  Every function here takes either; the builders below
+make planar offsets, :func:`cube` and :func:`pad` make 3-D ones.
 The controller is the paper's eq. (3), corrected (docs/formation.md, PAPER_NOTES section 3)::
 
     u_i = - sum_j a_ij [ k1 ((P_i - H_i) - (P_j - H_j)) + k2 (V_i - V_j) ]
@@ -34,8 +37,10 @@ __all__ = [
     "FormationSchedule",
     "as_offsets",
     "circle",
+    "cube",
     "grid",
     "line",
+    "pad",
     "permute",
     "square",
     "tracking_errors",
@@ -44,29 +49,36 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- offsets
-def as_offsets(offsets: ArrayLike, n: int | None = None, name: str = "offsets") -> np.ndarray:
+def as_offsets(
+    offsets: ArrayLike, n: int | None = None, name: str = "offsets", dim: int | None = None
+) -> np.ndarray:
     """Validate and copy an offset set.
 
     Parameters
     ----------
-    offsets : array_like, shape (n, 2)
+    offsets : array_like, shape (n, d), d = 2 or 3
         Desired positions (m) of followers 1..n relative to the leader.
     n : int, optional
         Required number of followers.
     name : str
         Argument name used in error messages.
+    dim : int, optional
+        Required dimension (2 or 3).
 
     Returns
     -------
-    ndarray, shape (n, 2), float64, C-contiguous (a new array)
+    ndarray, shape (n, d), float64, C-contiguous (a new array)
     """
+    what = "[x, y] or [x, y, z]" if dim is None else ("[x, y]" if dim == 2 else "[x, y, z]")
     try:
         h = np.array(offsets, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"{name}: expected an (n, 2) list of [x, y] offsets, got {offsets!r}") \
+        raise InputError(f"{name}: expected an (n, d) list of {what} offsets, got {offsets!r}") \
             from exc
-    if h.ndim != 2 or h.shape[1] != 2 or h.shape[0] < 1:
-        raise InputError(f"{name}: expected an (n, 2) list of [x, y] offsets, got shape {h.shape}")
+    if h.ndim != 2 or h.shape[1] not in (2, 3) or h.shape[0] < 1 or \
+            (dim is not None and h.shape[1] != dim):
+        raise InputError(f"{name}: expected an (n, {dim or 'd'}) list of {what} offsets, got "
+                         f"shape {h.shape}")
     if n is not None and h.shape[0] != n:
         raise InputError(
             f"{name}: expected {n} offsets (one per follower), got {h.shape[0]}"
@@ -153,6 +165,29 @@ def circle(n: int, radius: float, phase: float = 0.0) -> np.ndarray:
     return np.column_stack([radius * np.cos(a), radius * np.sin(a)])
 
 
+def cube(side: float = 10.0) -> np.ndarray:
+    """Eight followers on the vertices of a cube of edge ``side`` (m) centred on the leader.
+
+    Follower ``k + 1`` (``k = 0..7``) sits at ``(+-s/2, +-s/2, +-s/2)`` with the signs from the
+    bits of ``k`` (bit 0: x, bit 1: y, bit 2: z), so followers 1..4 are :func:`square` at
+    ``z = -s/2`` and 5..8 the same square at ``z = +s/2``.  The diagonally opposite vertex of
+    follower ``i`` is follower ``9 - i``: ``permute(cube(s), [8, 7, ..., 1])`` sends everyone
+    through the centre at once.  Returns (8, 3) (m).
+
+    >>> cube(10.0)[[0, 7]].tolist()
+    [[-5.0, -5.0, -5.0], [5.0, 5.0, 5.0]]
+    """
+    half = 0.5 * _positive(side, "side")
+    k = np.arange(8)
+    return np.column_stack([np.where((k >> b) & 1, half, -half) for b in range(3)])
+
+
+def pad(offsets: ArrayLike, z: float = 0.0) -> np.ndarray:
+    """Planar offsets (n, 2) lifted to space: (n, 3) with the given constant ``z`` (m)."""
+    h = as_offsets(offsets, dim=2)
+    return np.column_stack([h, np.full(h.shape[0], float(z))])
+
+
 def permute(offsets: ArrayLike, order: Sequence[int]) -> np.ndarray:
     """Reassign slots: follower i takes the slot of follower ``order[i-1]`` (1-based ids).
 
@@ -170,7 +205,7 @@ def permute(offsets: ArrayLike, order: Sequence[int]) -> np.ndarray:
 # --------------------------------------------------------------------------- schedules
 @dataclass(frozen=True)
 class FormationPhase:
-    """One constant-offset interval ``[start, end)`` of a schedule (s); ``offsets`` (n, 2)."""
+    """One constant-offset interval ``[start, end)`` of a schedule (s); ``offsets`` (n, d)."""
 
     index: int
     start: float
@@ -183,10 +218,10 @@ class FormationSchedule:
 
     Parameters
     ----------
-    offsets : array_like, shape (n, 2)
+    offsets : array_like, shape (n, d), d = 2 or 3
         Offsets from t = 0 (and before) until the first change.
     changes : iterable of (time, offsets)
-        Change times (s, finite, > 0, strictly increasing) and the new (n, 2) offsets, which
+        Change times (s, finite, > 0, strictly increasing) and the new (n, d) offsets, which
         apply from that time on (right-continuous: at exactly ``time`` the new offsets hold).
         Items may also be mappings with keys ``time`` and ``offsets``.
 
@@ -234,7 +269,7 @@ class FormationSchedule:
                     f"{times[-1]}"
                 )
             times.append(tf)
-            sets.append(as_offsets(h, n, name=f"changes[{k}].offsets"))
+            sets.append(as_offsets(h, n, name=f"changes[{k}].offsets", dim=first.shape[1]))
         self._times = np.array(times, dtype=np.float64)
         self._sets = sets
         self._stack = np.stack(sets)
@@ -245,8 +280,13 @@ class FormationSchedule:
         return self._sets[0].shape[0]
 
     @property
+    def dim(self) -> int:
+        """Dimension of the offsets (2 or 3)."""
+        return int(self._sets[0].shape[1])
+
+    @property
     def offsets(self) -> np.ndarray:
-        """The initial offsets (n, 2) (a copy)."""
+        """The initial offsets (n, d) (a copy)."""
         return self._sets[0].copy()
 
     @property
@@ -261,7 +301,7 @@ class FormationSchedule:
         return int(idx) if tt.ndim == 0 else idx
 
     def offsets_at(self, t: float | ArrayLike) -> np.ndarray:
-        """Offsets in force at ``t`` (s): (n, 2) for a scalar, (T, n, 2) for ``t`` (T,)."""
+        """Offsets in force at ``t`` (s): (n, d) for a scalar, (T, n, d) for ``t`` (T,)."""
         tt = np.asarray(t, dtype=np.float64)
         if tt.ndim > 1 or not np.all(np.isfinite(tt)):
             raise InputError(f"t: expected a finite scalar or (T,) array, got {t!r}")
@@ -283,24 +323,22 @@ class FormationSchedule:
 # --------------------------------------------------------------------------- kernels
 @njit(**KERNEL_FLAGS)
 def consensus_row(i, indptr, indices, a, b, P, V, H, k1, k2, pl, vl, al, out):
-    """Eq. (3) for follower ``i`` (0-based) into ``out[i]``: only i's CSR row is read."""
-    pix = P[i, 0] - H[i, 0]
-    piy = P[i, 1] - H[i, 1]
-    vix = V[i, 0]
-    viy = V[i, 1]
-    sx = 0.0
-    sy = 0.0
-    for k in range(indptr[i], indptr[i + 1]):
-        j = indices[k]
-        w = a[k]
-        sx += w * (k1 * (pix - (P[j, 0] - H[j, 0])) + k2 * (vix - V[j, 0]))
-        sy += w * (k1 * (piy - (P[j, 1] - H[j, 1])) + k2 * (viy - V[j, 1]))
-    bi = b[i]
-    if bi != 0.0:
-        sx += bi * (k1 * (pix - pl[0]) + k2 * (vix - vl[0]))
-        sy += bi * (k1 * (piy - pl[1]) + k2 * (viy - vl[1]))
-    out[i, 0] = al[0] - sx
-    out[i, 1] = al[1] - sy
+    """Eq. (3) for follower ``i`` (0-based) into ``out[i]``: only i's CSR row is read.
+
+    Dimension-generic (``P.shape[1]`` is 2 or 3): each component is summed on its own in the
+    same order as the 2-D form ``sx, sy`` it replaced, so 2-D results are unchanged bit for
+    bit (tests/test_formation_3d.py keeps the old 2-D kernel as a reference)."""
+    for c in range(P.shape[1]):
+        pic = P[i, c] - H[i, c]
+        vic = V[i, c]
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            s += a[k] * (k1 * (pic - (P[j, c] - H[j, c])) + k2 * (vic - V[j, c]))
+        bi = b[i]
+        if bi != 0.0:
+            s += bi * (k1 * (pic - pl[c]) + k2 * (vic - vl[c]))
+        out[i, c] = al[c] - s
 
 
 @njit(**KERNEL_FLAGS)
@@ -321,33 +359,37 @@ def consensus_parallel(indptr, indices, a, b, P, V, H, k1, k2, pl, vl, al, out):
 PARALLEL_MIN_FOLLOWERS = 20_000
 
 
-def _state(x: ArrayLike, n: int, name: str) -> np.ndarray:
+def _state(x: ArrayLike, n: int, name: str, d: int | None = None) -> np.ndarray:
+    """``x`` as a C-contiguous float64 (n, d) array; ``d=None`` accepts 2 or 3."""
     arr = np.asarray(x, dtype=np.float64)
-    if arr.shape != (n, 2):
-        raise InputError(f"{name}: expected shape ({n}, 2) (one row per follower), got "
-                         f"{arr.shape}")
+    if arr.ndim != 2 or arr.shape[0] != n or arr.shape[1] not in (2, 3) or \
+            (d is not None and arr.shape[1] != d):
+        raise InputError(f"{name}: expected shape ({n}, {d or '2 or 3'}) (one row per "
+                         f"follower), got {arr.shape}")
     return np.ascontiguousarray(arr)
 
 
-def _leader_vec(x: ArrayLike | None, name: str) -> np.ndarray:
+def _leader_vec(x: ArrayLike | None, name: str, d: int = 2) -> np.ndarray:
     if x is None:
-        return np.zeros(2)
+        return np.zeros(d)
     arr = np.asarray(x, dtype=np.float64)
-    if arr.shape != (2,):
-        raise InputError(f"{name}: expected a 2-vector (x, y), got shape {arr.shape}")
+    if arr.shape != (d,):
+        what = "a 2-vector (x, y)" if d == 2 else "a 3-vector (x, y, z)"
+        raise InputError(f"{name}: expected {what}, got shape {arr.shape}")
     return np.ascontiguousarray(arr)
 
 
 def tracking_errors(
     P: ArrayLike, V: ArrayLike, H: ArrayLike, leader_pos: ArrayLike, leader_vel: ArrayLike
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Formation tracking errors ``e_P = P - P_L - H`` and ``e_V = V - V_L``, each (n, 2)."""
+    """Formation tracking errors ``e_P = P - P_L - H`` and ``e_V = V - V_L``, each (n, d)."""
     p = np.asarray(P, dtype=np.float64)
     n = p.shape[0] if p.ndim == 2 else -1
     p = _state(p, n, "P")
+    d = p.shape[1]
     return (
-        p - _leader_vec(leader_pos, "leader_pos") - _state(H, n, "H"),
-        _state(V, n, "V") - _leader_vec(leader_vel, "leader_vel"),
+        p - _leader_vec(leader_pos, "leader_pos", d) - _state(H, n, "H", d),
+        _state(V, n, "V", d) - _leader_vec(leader_vel, "leader_vel", d),
     )
 
 
@@ -420,29 +462,31 @@ class ConsensusController:
 
         Parameters
         ----------
-        P, V : array_like, shape (N, 2)
+        P, V : array_like, shape (N, d), d = 2 or 3
             Follower positions (m) and velocities (m/s).
-        H : array_like, shape (N, 2)
+        H : array_like, shape (N, d)
             Offsets (m) in force.
-        leader_pos, leader_vel, leader_acc : array_like, shape (2,)
+        leader_pos, leader_vel, leader_acc : array_like, shape (d,)
             Leader state (m, m/s, m/s^2); ``leader_acc=None`` means zero.
-        out : ndarray, shape (N, 2), float64, optional
+        out : ndarray, shape (N, d), float64, optional
             Write the result here (no allocation).
 
         Returns
         -------
-        u : ndarray, shape (N, 2)
+        u : ndarray, shape (N, d)
             Accelerations (m/s^2).
         """
         n = self._n
-        p, v, h = _state(P, n, "P"), _state(V, n, "V"), _state(H, n, "H")
-        pl = _leader_vec(leader_pos, "leader_pos")
-        vl = _leader_vec(leader_vel, "leader_vel")
-        al = _leader_vec(leader_acc, "leader_acc")
+        p = _state(P, n, "P")
+        d = p.shape[1]
+        v, h = _state(V, n, "V", d), _state(H, n, "H", d)
+        pl = _leader_vec(leader_pos, "leader_pos", d)
+        vl = _leader_vec(leader_vel, "leader_vel", d)
+        al = _leader_vec(leader_acc, "leader_acc", d)
         if out is None:
-            out = np.empty((n, 2))
-        elif out.shape != (n, 2) or out.dtype != np.float64 or not out.flags.c_contiguous:
-            raise InputError(f"out: expected a C-contiguous float64 array of shape ({n}, 2)")
+            out = np.empty((n, d))
+        elif out.shape != (n, d) or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise InputError(f"out: expected a C-contiguous float64 array of shape ({n}, {d})")
         driver = consensus_parallel if n >= PARALLEL_MIN_FOLLOWERS else consensus_serial
         driver(self._indptr, self._indices, self._a, self._b, p, v, h, self.k1, self.k2,
                pl, vl, al, out)
@@ -458,10 +502,11 @@ class ConsensusController:
         leader_acc: ArrayLike | None = None,
     ) -> np.ndarray:
         """The same law in stacked matrix form, ``-k1 G e_P - k2 G e_V + 1 (x) dV_L/dt`` with
-        ``G = L + B`` sparse; equal to :meth:`acceleration` up to rounding.  (N, 2)."""
+        ``G = L + B`` sparse; equal to :meth:`acceleration` up to rounding.  (N, d)."""
         e_p, e_v = tracking_errors(P, V, H, leader_pos, leader_vel)
         g = self.topology.lb_matrix()
-        return _leader_vec(leader_acc, "leader_acc") - g @ (self.k1 * e_p + self.k2 * e_v)
+        al = _leader_vec(leader_acc, "leader_acc", e_p.shape[1])
+        return al - g @ (self.k1 * e_p + self.k2 * e_v)
 
     def __repr__(self) -> str:
         return f"ConsensusController({self.topology!r}, k1={self.k1}, k2={self.k2})"

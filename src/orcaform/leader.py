@@ -1,7 +1,10 @@
 """Leader trajectories with exact position, velocity and acceleration.
 
-Every trajectory has ``state(t) -> (pos, vel, acc)``: for a scalar ``t`` (s) three ``(2,)``
-arrays, for ``t`` of shape ``(T,)`` three ``(T, 2)`` arrays (m, m/s, m/s^2), float64.
+Every trajectory has ``state(t) -> (pos, vel, acc)``: for a scalar ``t`` (s) three ``(d,)``
+arrays, for ``t`` of shape ``(T,)`` three ``(T, d)`` arrays (m, m/s, m/s^2), float64, with
+``d = 2`` (the plane) or ``d = 3`` (space), given by the trajectory's points and vectors
+(``.dim``): ``start = [x, y, z]`` makes a 3-D leader, and every point-valued parameter of one
+leader must have the same length.  Omitted points default to the origin of that dimension.
 :func:`make_leader` builds one from a kind name and keyword parameters (the scenario file's
 ``[leader]`` table) and rejects unknown or bad parameters by name.
 
@@ -12,10 +15,14 @@ Kinds and parameters (defaults in brackets):
 ``line``       ``start`` [(0, 0)], ``velocity``: ``P(t) = start + velocity t``
 ``sine``       ``start`` [(0, 0)], ``velocity``, ``amplitude``, ``period``, ``phase`` [0]:
                ``P(t) = start + velocity t + amplitude sin(2 pi t / period + phase) n``, with
-               ``n`` the unit normal to the left of ``velocity``
+               ``n`` the unit normal to the left of ``velocity`` (in 3-D the horizontal one,
+               ``z x velocity`` normalised: ``velocity`` must not be vertical)
 ``circle``     ``center`` [(0, 0)], ``radius``, ``period``, ``phase`` [0], ``clockwise``
                [false]: ``P(t) = center + radius (cos w, sin w)``, ``w = phase +- 2 pi t/period``
-``waypoints``  ``points`` (m, 2), ``speed``, ``loop`` [false]: along the polyline at constant
+               (in 3-D a horizontal circle at the height of ``center``)
+``helix``      3-D only: ``center`` [(0, 0, 0)], ``radius``, ``period``, ``climb`` [0] (m/s),
+               ``phase`` [0], ``clockwise`` [false]: the circle with ``z = center_z + climb t``
+``waypoints``  ``points`` (m, d), ``speed``, ``loop`` [false]: along the polyline at constant
                speed from ``points[0]`` at t = 0
 =============  ===============================================================================
 
@@ -42,6 +49,7 @@ from .errors import InputError
 __all__ = [
     "LEADER_KINDS",
     "CircleLeader",
+    "HelixLeader",
     "LeaderTrajectory",
     "LineLeader",
     "SineLeader",
@@ -53,14 +61,41 @@ __all__ = [
 State = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _vec2(value: Any, name: str) -> np.ndarray:
+def _vec(value: Any, name: str, dim: int | None = None) -> np.ndarray:
+    """A finite 2- or 3-vector (of length ``dim`` when given)."""
+    what = {2: "2-vector [x, y]", 3: "3-vector [x, y, z]", None: "2- or 3-vector"}[dim]
     try:
         v = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"{name}: expected a 2-vector [x, y], got {value!r}") from exc
-    if v.shape != (2,) or not np.all(np.isfinite(v)):
-        raise InputError(f"{name}: expected a finite 2-vector [x, y], got {value!r}")
+        raise InputError(f"{name}: expected a {what}, got {value!r}") from exc
+    if v.ndim != 1 or v.shape[0] not in (2, 3) or not np.all(np.isfinite(v)):
+        raise InputError(f"{name}: expected a finite {what}, got {value!r}")
+    if dim is not None and v.shape[0] != dim:
+        raise InputError(f"{name}: expected a finite {what} (the dimension of the leader's "
+                         f"other points), got {value!r}")
     return v
+
+
+def _vecs(**named: Any) -> dict[str, np.ndarray]:
+    """Several vectors of one dimension (the first given one sets it); ``None`` values become
+    the origin of that dimension (2-D when every one is ``None``)."""
+    dim = None
+    out: dict[str, np.ndarray] = {}
+    for name, value in named.items():
+        if value is not None:
+            out[name] = _vec(value, name, dim)
+            dim = out[name].shape[0]
+    for name, value in named.items():
+        if value is None:
+            out[name] = np.zeros(dim or 2)
+    return out
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    """Row norms of (m, d): ``np.hypot`` in 2-D (the historical rounding, kept bit for bit)."""
+    if x.shape[1] == 2:
+        return np.hypot(x[:, 0], x[:, 1])
+    return np.sqrt(np.sum(x * x, axis=1))
 
 
 def _times(t: ArrayLike) -> tuple[np.ndarray, bool]:
@@ -79,6 +114,11 @@ class LeaderTrajectory(ABC):
     #: registry name of the kind (``make_leader(kind, ...)``)
     kind: str = ""
 
+    @property
+    def dim(self) -> int:
+        """2 (planar) or 3 (spatial)."""
+        return int(self.state(0.0)[0].shape[0])
+
     def state(self, t: float | ArrayLike) -> State:
         """Position, velocity and acceleration at time ``t`` (s).
 
@@ -88,7 +128,7 @@ class LeaderTrajectory(ABC):
 
         Returns
         -------
-        pos, vel, acc : ndarray, shape (2,) for a scalar ``t``, else (T, 2)
+        pos, vel, acc : ndarray, shape (d,) for a scalar ``t``, else (T, d)
             In m, m/s and m/s^2.
         """
         times, scalar = _times(t)
@@ -108,7 +148,7 @@ class LeaderTrajectory(ABC):
 
     @abstractmethod
     def _state(self, t: np.ndarray) -> State:
-        """``t`` (T,) float64 -> three (T, 2) arrays."""
+        """``t`` (T,) float64 -> three (T, d) arrays."""
 
     @abstractmethod
     def params(self) -> dict[str, Any]:
@@ -125,12 +165,13 @@ class StaticLeader(LeaderTrajectory):
 
     kind = "static"
 
-    def __init__(self, start: ArrayLike = (0.0, 0.0)) -> None:
-        self.start = _vec2(start, "start")
+    def __init__(self, start: ArrayLike | None = None) -> None:
+        self.start = _vecs(start=start)["start"]
 
     def _state(self, t: np.ndarray) -> State:
-        z = np.zeros((t.size, 2))
-        return np.broadcast_to(self.start, (t.size, 2)).copy(), z, z.copy()
+        d = self.start.shape[0]
+        z = np.zeros((t.size, d))
+        return np.broadcast_to(self.start, (t.size, d)).copy(), z, z.copy()
 
     def params(self) -> dict[str, Any]:
         return {"start": self.start.tolist()}
@@ -141,9 +182,9 @@ class LineLeader(LeaderTrajectory):
 
     kind = "line"
 
-    def __init__(self, velocity: ArrayLike, start: ArrayLike = (0.0, 0.0)) -> None:
-        self.start = _vec2(start, "start")
-        self.velocity_ = _vec2(velocity, "velocity")
+    def __init__(self, velocity: ArrayLike, start: ArrayLike | None = None) -> None:
+        v = _vecs(velocity=velocity, start=start)
+        self.start, self.velocity_ = v["start"], v["velocity"]
 
     def _state(self, t: np.ndarray) -> State:
         pos = self.start + t[:, None] * self.velocity_
@@ -167,21 +208,24 @@ class SineLeader(LeaderTrajectory):
         velocity: ArrayLike,
         amplitude: float,
         period: float,
-        start: ArrayLike = (0.0, 0.0),
+        start: ArrayLike | None = None,
         phase: float = 0.0,
     ) -> None:
-        self.start = _vec2(start, "start")
-        self.velocity_ = _vec2(velocity, "velocity")
-        speed = float(np.hypot(*self.velocity_))
+        v = _vecs(velocity=velocity, start=start)
+        self.start, self.velocity_ = v["start"], v["velocity"]
+        # the horizontal part sets the normal (all of it in 2-D)
+        speed = float(np.hypot(self.velocity_[0], self.velocity_[1]))
         if speed == 0.0:
             raise InputError(
-                "velocity: a sine leader needs a nonzero velocity (it sets the direction the "
-                f"sinusoid is perpendicular to), got {velocity!r}"
+                f"velocity: a sine leader needs a nonzero "
+                f"{'horizontal ' if self.velocity_.size == 3 else ''}velocity (it sets the "
+                f"direction the sinusoid is perpendicular to), got {velocity!r}"
             )
         self.amplitude = _number(amplitude, "amplitude")
         self.period = _number(period, "period", positive=True)
         self.phase = _number(phase, "phase")
-        self.normal = np.array([-self.velocity_[1], self.velocity_[0]]) / speed
+        normal = [-self.velocity_[1], self.velocity_[0]] + [0.0] * (self.velocity_.size - 2)
+        self.normal = np.array(normal) / speed
 
     def _state(self, t: np.ndarray) -> State:
         w = 2.0 * math.pi / self.period
@@ -212,11 +256,11 @@ class CircleLeader(LeaderTrajectory):
         self,
         radius: float,
         period: float,
-        center: ArrayLike = (0.0, 0.0),
+        center: ArrayLike | None = None,
         phase: float = 0.0,
         clockwise: bool = False,
     ) -> None:
-        self.center = _vec2(center, "center")
+        self.center = _vecs(center=center)["center"]
         self.radius = _number(radius, "radius", positive=True)
         self.period = _number(period, "period", positive=True)
         self.phase = _number(phase, "phase")
@@ -228,9 +272,12 @@ class CircleLeader(LeaderTrajectory):
         w = (-2.0 if self.clockwise else 2.0) * math.pi / self.period
         a = self.phase + w * t
         cs = np.column_stack([np.cos(a), np.sin(a)])
-        pos = self.center + self.radius * cs
         vel = self.radius * w * np.column_stack([-cs[:, 1], cs[:, 0]])
         acc = -(w * w) * self.radius * cs
+        if self.center.size == 3:  # horizontal circle at the height of the centre
+            z = np.zeros((t.size, 1))
+            cs, vel, acc = np.hstack([cs, z]), np.hstack([vel, z]), np.hstack([acc, z])
+        pos = self.center + self.radius * cs
         return pos, vel, acc
 
     def params(self) -> dict[str, Any]:
@@ -240,8 +287,41 @@ class CircleLeader(LeaderTrajectory):
         }
 
 
+class HelixLeader(CircleLeader):
+    """A climbing circle in 3-D (a helix about the vertical axis through ``center``).
+
+    ``P(t) = center + (radius cos a, radius sin a, climb t)``, ``a = phase +- 2 pi t/period``:
+    the horizontal motion of :class:`CircleLeader`, climbing at ``climb`` m/s (negative:
+    descending; 0: a level circle).
+    """
+
+    kind = "helix"
+
+    def __init__(
+        self,
+        radius: float,
+        period: float,
+        center: ArrayLike | None = None,
+        climb: float = 0.0,
+        phase: float = 0.0,
+        clockwise: bool = False,
+    ) -> None:
+        super().__init__(radius, period, _vec(center, "center", 3) if center is not None
+                         else np.zeros(3), phase, clockwise)  # fmt: skip
+        self.climb = _number(climb, "climb")
+
+    def _state(self, t: np.ndarray) -> State:
+        pos, vel, acc = super()._state(t)
+        pos[:, 2] += self.climb * t
+        vel[:, 2] = self.climb
+        return pos, vel, acc
+
+    def params(self) -> dict[str, Any]:
+        return {**super().params(), "climb": self.climb}
+
+
 class WaypointLeader(LeaderTrajectory):
-    """Piecewise-linear path through ``points`` (m, 2) at constant ``speed`` (m/s).
+    """Piecewise-linear path through ``points`` (m, d) at constant ``speed`` (m/s).
 
     Starts at ``points[0]`` at t = 0.  Acceleration is zero everywhere (corner impulses are not
     represented); the velocity jumps at corners and the state at a corner time belongs to the
@@ -255,10 +335,12 @@ class WaypointLeader(LeaderTrajectory):
         try:
             p = np.array(points, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise InputError(f"points: expected an (m, 2) list of [x, y], got {points!r}") from exc
-        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
+            raise InputError(f"points: expected an (m, d) list of [x, y] or [x, y, z], got "
+                             f"{points!r}") from exc
+        if p.ndim != 2 or p.shape[1] not in (2, 3) or p.shape[0] < 2:
             raise InputError(
-                f"points: expected at least 2 waypoints as an (m, 2) list, got shape {p.shape}"
+                f"points: expected at least 2 waypoints as an (m, 2) or (m, 3) list, got shape "
+                f"{p.shape}"
             )
         if not np.all(np.isfinite(p)):
             raise InputError("points: waypoints must be finite")
@@ -269,7 +351,7 @@ class WaypointLeader(LeaderTrajectory):
         self.loop = bool(loop)
         path = np.vstack([p, p[:1]]) if self.loop else p
         seg = np.diff(path, axis=0)
-        length = np.hypot(seg[:, 0], seg[:, 1])
+        length = _norms(seg)
         zero = np.flatnonzero(length == 0.0)
         if zero.size:
             k = zero[0]
@@ -314,6 +396,8 @@ LEADER_KINDS: dict[str, tuple[type[LeaderTrajectory], frozenset[str], frozenset[
              frozenset({"start", "phase"})),
     "circle": (CircleLeader, frozenset({"radius", "period"}),
                frozenset({"center", "phase", "clockwise"})),
+    "helix": (HelixLeader, frozenset({"radius", "period"}),
+              frozenset({"center", "climb", "phase", "clockwise"})),
     "waypoints": (WaypointLeader, frozenset({"points", "speed"}), frozenset({"loop"})),
 }
 
@@ -323,7 +407,7 @@ def make_leader(kind: str, **params: Any) -> LeaderTrajectory:
 
     Parameters
     ----------
-    kind : {"static", "line", "sine", "circle", "waypoints"}
+    kind : {"static", "line", "sine", "circle", "helix", "waypoints"}
         The scenario file's ``leader.trajectory``.
     **params
         The kind's parameters (see the module docstring); unknown names are rejected.

@@ -12,6 +12,10 @@ scenario sets ``record_every > 1``).  Keys:
 ``min_obstacle_clearance`` (m)
     Minimum over rows and agents of the distance to the nearest obstacle edge minus the
     radius (negative inside a solid obstacle); ``obstacle_collisions`` counts (row, agent).
+    In 3-D runs the obstacles are spheres and boxes (:mod:`orcaform.solids`): the signed
+    distance to the nearest one minus the radius.
+
+Every distance and speed is a Euclidean norm in the run's dimension (2 or 3).
 ``formation_error_max``, ``formation_error_rms`` (m)
     Max and RMS over agents of ``|P_i - P_L - H_i|`` at the end (goal scenarios: the
     distance to the goal).  ``phases`` holds the same at the end of each formation phase,
@@ -63,20 +67,21 @@ _MAX_EPISODES = 100
 @njit(**KERNEL_FLAGS)
 def _pair_clearance_kernel(pos, radius, min_out, pair_out, count_out):
     """Per row: min clearance over pairs, its pair, and the number of overlapping pairs."""
-    T, n = pos.shape[0], pos.shape[1]
+    T, n, d = pos.shape[0], pos.shape[1], pos.shape[2]
     for t in range(T):
         best = np.inf
         bi = -1
         bj = -1
         cnt = 0
         for i in range(n):
-            xi = pos[t, i, 0]
-            yi = pos[t, i, 1]
             ri = radius[i]
             for j in range(i + 1, n):
-                dx = pos[t, j, 0] - xi
-                dy = pos[t, j, 1] - yi
-                c = math.sqrt(dx * dx + dy * dy) - (ri + radius[j])
+                # any dimension; in 2-D (0 + dx^2) + dy^2 is dx^2 + dy^2 bit for bit
+                s = 0.0
+                for k in range(d):
+                    dk = pos[t, j, k] - pos[t, i, k]
+                    s += dk * dk
+                c = math.sqrt(s) - (ri + radius[j])
                 if c < 0.0:
                     cnt += 1
                 if c < best:
@@ -140,7 +145,7 @@ def pair_clearance(positions: np.ndarray, radius: np.ndarray) -> tuple[np.ndarra
 
     Parameters
     ----------
-    positions : ndarray, shape (T, n, 2)
+    positions : ndarray, shape (T, n, d), d = 2 or 3
         Positions (m).
     radius : ndarray, shape (n,)
         Radii (m).
@@ -201,6 +206,13 @@ def obstacle_clearance(
         np.array(poly, dtype=np.int64), np.array(solid, dtype=np.int64), len(polygons), out,
     )  # fmt: skip
     return out
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    """Norms over the last axis (2 or 3): ``np.hypot`` in 2-D, as 2-D metrics always were."""
+    if x.shape[-1] == 2:
+        return np.hypot(x[..., 0], x[..., 1])
+    return np.sqrt(np.sum(x * x, axis=-1))
 
 
 def _t(x: float) -> float:
@@ -285,9 +297,14 @@ def compute_metrics(
     out["first_collision_time"] = _t(time[hit[0]]) if hit.size else None
     out["collision_rows"] = int(hit.size)
 
-    # ---- safety against obstacles
-    if sc.obstacles:
-        oc = obstacle_clearance(pos, result.radius, list(sc.obstacles))
+    # ---- safety against obstacles (polygons in 2-D, spheres and boxes in 3-D)
+    if sc.obstacles or getattr(sc, "solids", ()):
+        if sc.obstacles:
+            oc = obstacle_clearance(pos, result.radius, list(sc.obstacles))
+        else:
+            from .solids import solid_clearance
+
+            oc = solid_clearance(pos, result.radius, sc.solids)
         t_o, i_o = np.unravel_index(int(np.argmin(oc)), oc.shape)
         out["min_obstacle_clearance"] = _json_float(oc[t_o, i_o])
         out["min_obstacle_clearance_time"] = _t(time[t_o])
@@ -298,7 +315,7 @@ def compute_metrics(
         out["obstacle_collisions"] = 0
 
     # ---- formation (or goal) error, per phase
-    err = np.hypot(*np.moveaxis(result.formation_error, -1, 0))  # (T, n)
+    err = _norms(result.formation_error)  # (T, n)
     boundaries = [0] + [int(np.searchsorted(time, tc - 1e-9 * sc.dt)) for tc in result.change_times]
     boundaries.append(T)
     phases = []
@@ -329,15 +346,15 @@ def compute_metrics(
     out["phases"] = phases
 
     # ---- effort
-    steps = np.hypot(*np.moveaxis(np.diff(pos, axis=0), -1, 0))  # (T-1, n)
+    steps = _norms(np.diff(pos, axis=0))  # (T-1, n)
     path = steps.sum(axis=0)
     out["path_length"] = [float(x) for x in path]
     out["path_length_max"] = float(path.max())
     out["path_length_mean"] = float(path.mean())
-    speed = np.hypot(vel[..., 0], vel[..., 1])
+    speed = _norms(vel)
     out["peak_speed"] = float(speed.max())
     if T > 1:
-        dv = np.hypot(*np.moveaxis(np.diff(vel, axis=0), -1, 0)) / np.diff(time)[:, None]
+        dv = _norms(np.diff(vel, axis=0)) / np.diff(time)[:, None]
         out["peak_acceleration"] = float(dv.max())
     else:
         out["peak_acceleration"] = 0.0
@@ -350,7 +367,7 @@ def compute_metrics(
     # (V_slot = 0): both tests coincide and goal scenarios keep the own-speed criterion.
     if sc.is_formation:
         rel = vel - result.leader_velocity[:, None, :]
-        rel_speed = np.hypot(rel[..., 0], rel[..., 1])  # (T, n), m/s
+        rel_speed = _norms(rel)  # (T, n), m/s
         still = (rel_speed < dl_speed) | (speed < dl_speed)
     else:
         still = speed < dl_speed

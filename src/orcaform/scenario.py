@@ -65,6 +65,7 @@ _LEADER_KEYS = {
     "line": {"start", "velocity"},
     "sine": {"start", "velocity", "amplitude", "period", "phase"},
     "circle": {"center", "radius", "period", "phase", "clockwise"},
+    "helix": {"center", "radius", "period", "climb", "phase", "clockwise"},
     "waypoints": {"points", "speed", "loop"},
 }
 _LEADER_REQUIRED = {
@@ -72,6 +73,7 @@ _LEADER_REQUIRED = {
     "line": {"velocity"},
     "sine": {"velocity", "amplitude", "period"},
     "circle": {"radius", "period"},
+    "helix": {"radius", "period"},
     "waypoints": {"points", "speed"},
 }
 
@@ -178,12 +180,15 @@ class Scenario:
     collision_avoidance : bool
         ``False`` gives pure formation control (``v_new = v_pref``).
     obstacles : tuple of ndarray (k, 2)
-        Obstacle polygons (counter-clockwise = solid).
+        Obstacle polygons (counter-clockwise = solid); 2-D scenarios only (else empty).
     metrics : MetricsSpec
     source : str
         Where the scenario came from (file path or ``builtin:NAME``).
     raw : dict
         The validated TOML content after overrides (JSON-able), for provenance.
+    solids : tuple of orcaform.solids.Sphere / Box
+        The obstacles of a 3-D scenario (``center`` + ``radius`` or ``min`` + ``max``); empty
+        in 2-D.
     """
 
     name: str
@@ -203,6 +208,12 @@ class Scenario:
     metrics: MetricsSpec
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    solids: tuple[Any, ...] = ()
+
+    @property
+    def dim(self) -> int:
+        """2 for a planar scenario, 3 when ``agents.positions`` are ``[x, y, z]`` points."""
+        return int(self.agents.positions.shape[1])
 
     # ---------------------------------------------------------------- derived quantities
     @property
@@ -366,6 +377,9 @@ class _Checker:
 
     def __init__(self, source: str):
         self.source = source
+        # 2 or 3 once agents.positions are read (their first point decides); every other
+        # point-valued key must then agree
+        self.dim: int | None = None
 
     def fail(self, key: str, value: Any, expected: str) -> ScenarioError:
         shown = repr(value)
@@ -421,28 +435,37 @@ class _Checker:
         return value
 
     def point(self, key: str, value: Any) -> np.ndarray:
-        if (
-            not isinstance(value, list | tuple)
-            or len(value) != 2
-            or not all(_is_finite_number(v) for v in value)
-        ):
-            raise self.fail(key, value, "a point [x, y] of two finite numbers")
+        dim = self.dim
+        ok = isinstance(value, list | tuple) and all(_is_finite_number(v) for v in value)
+        if dim is None:
+            if not ok or len(value) not in (2, 3):
+                raise self.fail(key, value, "a point [x, y] or [x, y, z] of finite numbers")
+        elif not ok or len(value) != dim:
+            what = ("a point [x, y] of two finite numbers" if dim == 2
+                    else "a point [x, y, z] of three finite numbers")  # fmt: skip
+            if isinstance(value, list | tuple) and len(value) in (2, 3):
+                pts = "[x, y]" if dim == 2 else "[x, y, z]"
+                what += f" (a {dim}-D scenario: agents.positions are {pts})"
+            raise self.fail(key, value, what)
         return np.array(value, dtype=np.float64)
 
     def points(self, key: str, value: Any, n: int | None = None, min_len: int = 1) -> np.ndarray:
+        pt = "[x, y, z]" if self.dim == 3 else "[x, y]"
         what = (
-            f"a list of {n} points [x, y] (one per agent)"
+            f"a list of {n} points {pt} (one per agent)"
             if n is not None
-            else f"a list of at least {min_len} points [x, y]"
+            else f"a list of at least {min_len} points {pt}"
         )
         if not isinstance(value, list | tuple):
             raise self.fail(key, value, what)
         if (n is not None and len(value) != n) or len(value) < min_len:
             raise self.fail(key, value, what + f", got {len(value)}")
-        out = np.empty((len(value), 2), dtype=np.float64)
+        rows = []
         for i, p in enumerate(value):
-            out[i] = self.point(f"{key}[{i}]", p)
-        return out
+            rows.append(self.point(f"{key}[{i}]", p))
+            if self.dim is None:  # the first point of agents.positions decides
+                self.dim = rows[0].size
+        return np.array(rows, dtype=np.float64).reshape(len(value), self.dim or 2)
 
     def per_agent(
         self, key: str, value: Any, n: int, *, low: float | None = 0.0, strict: bool = True,
@@ -531,7 +554,10 @@ def scenario_from_dict(
     ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
     enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
 
-    obstacles = _obstacles(c, raw.get("obstacles", []))
+    if c.dim == 3:
+        obstacles, solids = (), _solids(c, raw.get("obstacles", []))
+    else:
+        obstacles, solids = _obstacles(c, raw.get("obstacles", [])), ()
     mt = c.table("metrics", raw.get("metrics", {}), set(METRICS_DEFAULTS))
     metrics = MetricsSpec(
         **{
@@ -544,7 +570,7 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        source=source, raw=raw,
+        source=source, raw=raw, solids=solids,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)
@@ -568,7 +594,7 @@ def _agents(c: _Checker, value: Any) -> AgentSpec:
     vel = (
         c.points("agents.velocities", a["velocities"], n)
         if "velocities" in a
-        else np.zeros((n, 2))
+        else np.zeros((n, c.dim or 2))
     )
     for req in ("radius", "max_speed", "neighbor_dist", "max_neighbors", "time_horizon",
                 "time_horizon_obst"):  # fmt: skip
@@ -660,6 +686,9 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
                 f"{', '.join(sorted(allowed))})",
                 key=f"leader.{k}",
             )
+    if kind == "helix" and c.dim != 3:
+        raise c.fail("leader.trajectory", kind, "a planar kind in a 2-D scenario ('helix' climbs "
+                     "in z: give agents.positions as [x, y, z] points)")
     for k in _LEADER_REQUIRED[kind]:
         if k not in t:
             raise ScenarioError(
@@ -676,12 +705,16 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
             params[k] = c.point(key, v)
         elif k == "points":
             params[k] = c.points(key, v, min_len=2 if kind == "waypoints" else 1)
-        elif k in ("amplitude", "phase"):
+        elif k in ("amplitude", "phase", "climb"):
             params[k] = c.number(key, v)
         elif k in ("clockwise", "loop"):
             params[k] = c.boolean(key, v)
         else:  # radius, period, speed
             params[k] = c.number(key, v, low=0.0)
+    if c.dim == 3:  # omitted points default to the 3-D origin (the classes default to 2-D)
+        for k in ("start", "center"):
+            if k in allowed and k not in params:
+                params[k] = np.zeros(3)
     return LeaderSpec(trajectory=kind, params=params)
 
 
@@ -715,6 +748,12 @@ def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
     out = []
     for k, ob in enumerate(value):
         key = f"obstacles[{k}]"
+        if isinstance(ob, dict) and {"center", "min", "max"} & set(ob):
+            raise ScenarioError(
+                f"{c.source}: {key}: spheres (center, radius) and boxes (min, max) are 3-D "
+                "obstacles; this scenario is 2-D (agents.positions are [x, y]): give polygon "
+                "vertices", key=key,
+            )
         ob = c.table(key, ob, {"vertices"})
         if "vertices" not in ob:
             raise ScenarioError(f"{c.source}: missing key '{key}.vertices'",
@@ -722,6 +761,49 @@ def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
         pts = c.points(f"{key}.vertices", ob["vertices"], min_len=2)
         _check_polygon(pts, f"{key}.vertices", c.source)
         out.append(pts)
+    return tuple(out)
+
+
+def _solids(c: _Checker, value: Any) -> tuple[Any, ...]:
+    """3-D ``[[obstacles]]``: ``center`` + ``radius`` (a sphere) or ``min`` + ``max`` (a box)."""
+    from .solids import Box, Sphere
+
+    if not isinstance(value, list):
+        raise c.fail("obstacles", value, "an array of tables [[obstacles]] with center and "
+                     "radius (a sphere) or min and max (a box)")
+    out: list[Any] = []
+    for k, ob in enumerate(value):
+        key = f"obstacles[{k}]"
+        ob = c.table(key, ob, {"center", "radius", "min", "max", "vertices"})
+        if "vertices" in ob:
+            raise ScenarioError(
+                f"{c.source}: {key}.vertices: polygons are 2-D obstacles; this scenario is 3-D "
+                "(agents.positions are [x, y, z]): give center and radius (a sphere) or min "
+                "and max (a box)", key=f"{key}.vertices",
+            )
+        sphere, box = {"center", "radius"} & set(ob), {"min", "max"} & set(ob)
+        if sphere and box:
+            raise ScenarioError(
+                f"{c.source}: {key}: either center and radius (a sphere) or min and max (a "
+                f"box), not both (got {', '.join(sorted(ob))})", key=key,
+            )
+        need = ("center", "radius") if sphere else ("min", "max")
+        for req in need:
+            if req not in ob:
+                raise ScenarioError(
+                    f"{c.source}: missing key '{key}.{req}' (a "
+                    f"{'sphere needs center and radius' if sphere else 'box needs min and max'})",
+                    key=f"{key}.{req}",
+                )
+        if sphere:
+            out.append(Sphere(c.point(f"{key}.center", ob["center"]),
+                              c.number(f"{key}.radius", ob["radius"], low=0.0)))  # fmt: skip
+        else:
+            lo, hi = c.point(f"{key}.min", ob["min"]), c.point(f"{key}.max", ob["max"])
+            if not np.all(lo < hi):
+                raise c.fail(f"{key}.max", ob["max"], f"a corner above {key}.min = "
+                             f"{lo.tolist()} in every coordinate")  # fmt: skip
+            out.append(Box(lo, hi))
     return tuple(out)
 
 

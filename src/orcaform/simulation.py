@@ -16,7 +16,9 @@ then ``P += V dt``).
 
 Shape convention of :class:`SimulationResult`: ``T`` recorded rows, row 0 the initial state,
 then one row per ``record_every`` steps (the last step is always recorded); ``n`` agents; time
-series of per-agent vectors are ``(T, n, 2)`` float64, of leader vectors ``(T, 2)``.
+series of per-agent vectors are ``(T, n, d)`` float64, of leader vectors ``(T, d)``, with
+``d = 2`` for a planar scenario and ``d = 3`` when its positions are ``[x, y, z]``
+(``Scenario.dim``; 3-D runs avoid with :mod:`orcaform.orca3d`).
 """
 
 from __future__ import annotations
@@ -41,22 +43,30 @@ __all__ = ["Simulation", "SimulationResult", "clamp_speed", "goal_velocities", "
 # --------------------------------------------------------------------------- small pieces
 
 
+def _row_norms(x: np.ndarray) -> np.ndarray:
+    """Norms of the rows of (n, d): ``np.hypot`` in 2-D (bit for bit what 2-D runs always
+    used), ``sqrt(x^2 + y^2 + z^2)`` in 3-D."""
+    if x.shape[-1] == 2:
+        return np.hypot(x[..., 0], x[..., 1])
+    return np.sqrt(np.sum(x * x, axis=-1))
+
+
 def clamp_speed(velocities: np.ndarray, max_speed: np.ndarray) -> np.ndarray:
     """Scale each velocity down to at most its agent's ``max_speed``.
 
     Parameters
     ----------
-    velocities : ndarray, shape (n, 2)
+    velocities : ndarray, shape (n, d)
         Velocities (m/s).
     max_speed : ndarray, shape (n,)
         Speed limits (m/s).
 
     Returns
     -------
-    ndarray, shape (n, 2)
+    ndarray, shape (n, d)
         A new array; rows already within the limit are unchanged bit for bit.
     """
-    speed = np.hypot(velocities[:, 0], velocities[:, 1])
+    speed = _row_norms(velocities)
     over = speed > max_speed
     out = velocities.copy()
     if over.any():
@@ -74,7 +84,7 @@ def goal_velocities(
 
     Parameters
     ----------
-    positions, goals : ndarray, shape (n, 2)
+    positions, goals : ndarray, shape (n, d)
         Positions and goals (m).
     pref_speed : ndarray, shape (n,)
         Preferred speeds (m/s).
@@ -83,11 +93,11 @@ def goal_velocities(
 
     Returns
     -------
-    ndarray, shape (n, 2)
+    ndarray, shape (n, d)
         Preferred velocities (m/s).
     """
     g = goals - positions
-    dist = np.hypot(g[:, 0], g[:, 1])
+    dist = _row_norms(g)
     far = dist > pref_speed * dt
     out = g / dt
     out[far] = g[far] * (pref_speed[far] / dist[far])[:, None]
@@ -109,14 +119,14 @@ class SimulationResult:
         Time of each row (s).
     step : ndarray, shape (T,), int64
         Step index of each row (``time = step * dt``).
-    positions, velocities : ndarray, shape (T, n, 2)
+    positions, velocities : ndarray, shape (T, n, d), d = 2 or 3
         State at each row (m, m/s).
-    pref_velocities : ndarray, shape (T, n, 2)
+    pref_velocities : ndarray, shape (T, n, d)
         Preferred velocity computed from the state of that row (the input of the ORCA step
         that leaves it; for the last row, what the next step would have used).
-    leader_position, leader_velocity : ndarray, shape (T, 2)
+    leader_position, leader_velocity : ndarray, shape (T, d)
         The (virtual) leader; zeros in goal scenarios.
-    offsets : ndarray, shape (T, n, 2)
+    offsets : ndarray, shape (T, n, d)
         Offsets ``H`` in force at each row; in goal scenarios, the goals relative to the
         origin (so that ``formation_error`` is the distance vector to the goal).
     radius : ndarray, shape (n,)
@@ -147,13 +157,18 @@ class SimulationResult:
         return int(self.positions.shape[1])
 
     @property
+    def dim(self) -> int:
+        """2 (planar run) or 3 (spatial run)."""
+        return int(self.positions.shape[2])
+
+    @property
     def dt(self) -> float:
         """Simulation time step (s)."""
         return float(self.scenario.dt)
 
     @property
     def formation_error(self) -> np.ndarray:
-        """Position tracking error ``e_P = P - P_L - H``, shape (T, n, 2) (m)."""
+        """Position tracking error ``e_P = P - P_L - H``, shape (T, n, d) (m)."""
         return self.positions - self.leader_position[:, None, :] - self.offsets
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -184,29 +199,26 @@ class SimulationResult:
         """Tidy table, one row per (recorded time, agent).
 
         Columns: ``time, step, agent`` (1-based), ``x, y, vx, vy, pvx, pvy`` (state and
-        preferred velocity), ``ex, ey`` (formation error), ``leader_x, leader_y``.
+        preferred velocity), ``ex, ey`` (formation error), ``leader_x, leader_y``; 3-D runs
+        add ``z, vz, pvz, ez, leader_z``.
         """
         import pandas as pd
 
         T, n = self.positions.shape[:2]
         err = self.formation_error
-        return pd.DataFrame(
-            {
-                "time": np.repeat(self.time, n),
-                "step": np.repeat(self.step, n),
-                "agent": np.tile(np.arange(1, n + 1), T),
-                "x": self.positions[..., 0].ravel(),
-                "y": self.positions[..., 1].ravel(),
-                "vx": self.velocities[..., 0].ravel(),
-                "vy": self.velocities[..., 1].ravel(),
-                "pvx": self.pref_velocities[..., 0].ravel(),
-                "pvy": self.pref_velocities[..., 1].ravel(),
-                "ex": err[..., 0].ravel(),
-                "ey": err[..., 1].ravel(),
-                "leader_x": np.repeat(self.leader_position[:, 0], n),
-                "leader_y": np.repeat(self.leader_position[:, 1], n),
-            }
-        )
+        axes = "xyz"[: self.dim]
+        cols: dict[str, np.ndarray] = {
+            "time": np.repeat(self.time, n),
+            "step": np.repeat(self.step, n),
+            "agent": np.tile(np.arange(1, n + 1), T),
+        }
+        for prefix, arr in (("", self.positions), ("v", self.velocities),
+                            ("pv", self.pref_velocities), ("e", err)):  # fmt: skip
+            for k, ax in enumerate(axes):
+                cols[f"{prefix}{ax}"] = arr[..., k].ravel()
+        for k, ax in enumerate(axes):
+            cols[f"leader_{ax}"] = np.repeat(self.leader_position[:, k], n)
+        return pd.DataFrame(cols)
 
     def metrics(self) -> dict[str, Any]:
         """:func:`orcaform.metrics.compute_metrics` of this run."""
@@ -233,6 +245,8 @@ class SimulationResult:
 
 def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
     """A function ``(P, V, v_pref) -> v_new`` running ORCA with the scenario's parameters."""
+    if scenario.dim == 3:
+        return _orca3d_stepper(scenario)
     from .orca import api
 
     a = scenario.agents
@@ -250,20 +264,58 @@ def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.nd
     )
 
 
+def _orca3d_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
+    """The 3-D counterpart of :func:`_orca_stepper`: :mod:`orcaform.orca3d` (RVO2-3D's ORCA
+    in float64, plus the scenario's spheres and boxes, which RVO2-3D lacks)."""
+    try:
+        from .orca3d import VelocitySolver3D
+    except ImportError:
+        raise InputError(
+            f"{scenario.source}: a 3-D run with collision avoidance needs orcaform.orca3d, "
+            "which this installation lacks; set collision_avoidance.enabled = false"
+        ) from None
+    a = scenario.agents
+    return VelocitySolver3D(
+        a.positions.shape[0],
+        time_step=scenario.dt,
+        radius=a.radius,
+        max_speed=a.max_speed,
+        neighbor_dist=a.neighbor_dist,
+        max_neighbors=a.max_neighbors,
+        time_horizon=a.time_horizon,
+        time_horizon_obst=a.time_horizon_obst,
+        obstacles=orca3d_obstacles(scenario.solids),
+    )
+
+
+def orca3d_obstacles(solids: tuple[Any, ...]) -> Any:
+    """The scenario's :mod:`orcaform.solids` as an ``orcaform.orca3d.Obstacles3D`` (``None``
+    when there are none)."""
+    if not solids:
+        return None
+    from .orca3d import Obstacles3D
+    from .solids import Sphere
+
+    spheres = [[*s.center, s.radius] for s in solids if isinstance(s, Sphere)]
+    boxes = [[*s.lo, *s.hi] for s in solids if not isinstance(s, Sphere)]
+    return Obstacles3D(spheres=np.array(spheres).reshape(-1, 4),
+                       boxes=np.array(boxes).reshape(-1, 6))  # fmt: skip
+
+
 #: A run whose arrays would need more than this many bytes is refused up front (a clear error
 #: instead of a MemoryError after minutes of work).
 MAX_RUN_BYTES = 8 * 2**30
 
 
-def run_memory_estimate(n_agents: int, n_steps: int, record_every: int) -> int:
-    """Bytes a run holds: per-step leader/time tables plus the recorded ``(T, n, 2)`` arrays."""
-    per_step = 8 * 9  # time, step, phase, leader position/velocity/acceleration
+def run_memory_estimate(n_agents: int, n_steps: int, record_every: int, dim: int = 2) -> int:
+    """Bytes a run holds: per-step leader/time tables plus the recorded ``(T, n, d)`` arrays."""
+    per_step = 8 * (3 + 3 * dim)  # time, step, phase, leader position/velocity/acceleration
     rows = n_steps // record_every + 2
-    return (n_steps + 1) * per_step + rows * n_agents * 2 * 8 * 4
+    return (n_steps + 1) * per_step + rows * n_agents * dim * 8 * 4
 
 
 def _check_memory(sc: Scenario) -> None:
-    need = run_memory_estimate(sc.n_agents, sc.n_steps, sc.record_every)
+    need = run_memory_estimate(sc.n_agents, sc.n_steps, sc.record_every, sc.dim)
     if need > MAX_RUN_BYTES:
         raise InputError(
             f"duration = {sc.duration:g} s at dt = {sc.dt:g} s is {sc.n_steps} steps; with "
@@ -318,6 +370,7 @@ class Simulation:
         sc = self.scenario
         a = sc.agents
         n, dt, n_steps, every = sc.n_agents, sc.dt, sc.n_steps, sc.record_every
+        d = sc.dim
         _check_memory(sc)
         rng = np.random.default_rng(sc.seed)
         steps_all = np.arange(n_steps + 1, dtype=np.int64)
@@ -340,7 +393,7 @@ class Simulation:
                  if k_c <= n_steps], dtype=np.float64,
             )  # fmt: skip
         else:
-            lp_all = lv_all = np.zeros((n_steps + 1, 2))
+            lp_all = lv_all = np.zeros((n_steps + 1, d))
             phase_offsets = [a.goals]
             phase_of_step = np.zeros(n_steps + 1, dtype=np.int64)
             pref_speed = a.pref_speed if a.pref_speed is not None else a.max_speed
@@ -353,21 +406,31 @@ class Simulation:
                 vp = v + np.asarray(u, dtype=np.float64) * dt
             else:
                 vp = goal_velocities(p, a.goals, pref_speed, dt)
-            if a.pref_noise > 0.0:
+            if a.pref_noise > 0.0 and d == 2:
                 # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
                 draw = rng.random((n, 2))
                 ang = 2.0 * np.pi * draw[:, 0]
                 mag = a.pref_noise * draw[:, 1]
                 vp = vp + mag[:, None] * np.column_stack((np.cos(ang), np.sin(ang)))
+            elif a.pref_noise > 0.0:
+                # the same in 3-D: a direction uniform on the sphere (uniform azimuth and
+                # uniform z = cos(polar angle)), magnitude uniform in [0, pref_noise)
+                draw = rng.random((n, 3))
+                ang = 2.0 * np.pi * draw[:, 0]
+                z = 2.0 * draw[:, 1] - 1.0
+                rho = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+                mag = a.pref_noise * draw[:, 2]
+                unit = np.column_stack((rho * np.cos(ang), rho * np.sin(ang), z))
+                vp = vp + mag[:, None] * unit
             return clamp_speed(vp, a.max_speed)
 
         orca = _orca_stepper(sc) if sc.collision_avoidance else None
 
         rec = np.unique(np.concatenate([steps_all[::every], [n_steps]]))
         T = rec.size
-        pos = np.empty((T, n, 2))
-        vel = np.empty((T, n, 2))
-        pref = np.empty((T, n, 2))
+        pos = np.empty((T, n, d))
+        vel = np.empty((T, n, d))
+        pref = np.empty((T, n, d))
 
         p = a.positions.copy()
         v = a.velocities.copy()

@@ -1,7 +1,10 @@
 """Stability tools for the consensus formation law (Lemmas 1-2 and the Theorem of the paper).
 
 Notation: ``G = L + B`` (N, N); the error state is ``e = [e_P; e_V]`` with ``e_P``, ``e_V`` the
-(N, 2) tracking errors flattened row-major (``e_P.ravel()``: x1, y1, x2, y2, ...).
+(N, d) tracking errors flattened row-major (``e_P.ravel()``: x1, y1, x2, y2, ... in the plane,
+x1, y1, z1, ... in space).  The dimension only enters as ``(x) I_d`` (keyword ``dim``, default
+2; 3 for 3-D runs): it duplicates eigenvalues, so every verdict (Hurwitz, decay rate, dt bound)
+is the same in 2-D and 3-D; only the sizes of ``M``, ``A_d`` and ``P`` change.
 
 * Continuous error dynamics ``de/dt = M e`` with ``M = M0 (x) I_2`` and the compact
   ``M0 = [[0, I_N], [-k1 G, -k2 G]]`` (2N, 2N); ``(x) I_2`` only duplicates eigenvalues.
@@ -68,6 +71,12 @@ def _lb(g: GraphLike | ArrayLike) -> sp.csr_matrix:
     return m
 
 
+def _dim(value: Any) -> int:
+    if isinstance(value, bool) or value not in (2, 3):
+        raise InputError(f"dim: expected 2 (planar) or 3 (spatial), got {value!r}")
+    return int(value)
+
+
 def _dt(value: Any) -> float:
     x = _gain(value, "dt")
     if x <= 0:
@@ -81,7 +90,8 @@ def _is_symmetric(m: sp.csr_matrix) -> bool:
 
 # --------------------------------------------------------------------------- matrices
 def system_matrix(
-    G: GraphLike, k1: float, k2: float, *, compact: bool = False, sparse: bool = False
+    G: GraphLike, k1: float, k2: float, *, compact: bool = False, sparse: bool = False,
+    dim: int = 2,
 ) -> np.ndarray | sp.csr_matrix:
     """The error-dynamics matrix ``M`` of ``de/dt = M e``.
 
@@ -92,23 +102,26 @@ def system_matrix(
     k1, k2 : float
         Formation gains.
     compact : bool
-        Return ``M0 = [[0, I], [-k1 G, -k2 G]]`` (2N, 2N) instead of ``M = M0 (x) I_2``
-        (4N, 4N).
+        Return ``M0 = [[0, I], [-k1 G, -k2 G]]`` (2N, 2N) instead of ``M = M0 (x) I_d``
+        (2dN, 2dN).
     sparse : bool
         Return a CSR matrix instead of a dense array.
+    dim : {2, 3}
+        Dimension ``d`` of the agents' space.
     """
+    dim = _dim(dim)
     g = _lb(G)
     k1, k2 = _gain(k1, "k1"), _gain(k2, "k2")
     n = g.shape[0]
     m0 = sp.bmat([[None, sp.identity(n)], [-k1 * g, -k2 * g]], format="csr")
     if n and m0.shape != (2 * n, 2 * n):  # bmat drops an all-empty block row/col
         m0.resize((2 * n, 2 * n))
-    m = m0 if compact else sp.kron(m0, sp.identity(2), format="csr")
+    m = m0 if compact else sp.kron(m0, sp.identity(dim), format="csr")
     return m.tocsr() if sparse else m.toarray()
 
 
 def discrete_matrix(
-    G: GraphLike, k1: float, k2: float, dt: float, *, compact: bool = False
+    G: GraphLike, k1: float, k2: float, dt: float, *, compact: bool = False, dim: int = 2
 ) -> np.ndarray:
     """One step of the simulator's update acting on the error, ``e_{k+1} = A_d e_k``.
 
@@ -118,8 +131,9 @@ def discrete_matrix(
                [  - dt k1 G,     I - dt k2 G    ]]
 
     (``e_V+ = e_V - dt G (k1 e_P + k2 e_V)``, ``e_P+ = e_P + dt e_V+``).  Dense, (2N, 2N) with
-    ``compact`` else (4N, 4N) (``(x) I_2``).
+    ``compact`` else (2dN, 2dN) (``(x) I_d``, ``d = dim``).
     """
+    dim = _dim(dim)
     g = _lb(G).toarray()
     k1, k2, dt = _gain(k1, "k1"), _gain(k2, "k2"), _dt(dt)
     eye = np.eye(g.shape[0])
@@ -127,7 +141,7 @@ def discrete_matrix(
         [eye - dt * dt * k1 * g, dt * eye - dt * dt * k2 * g],
         [-dt * k1 * g, eye - dt * k2 * g],
     ])
-    return a if compact else np.kron(a, np.eye(2))
+    return a if compact else np.kron(a, np.eye(dim))
 
 
 # --------------------------------------------------------------------------- spectra
@@ -161,19 +175,24 @@ def _roots(lam: np.ndarray, k1: float, k2: float) -> tuple[np.ndarray, np.ndarra
     return q, other
 
 
-def _m_eigs_from_lam(lam: np.ndarray, k1: float, k2: float, compact: bool) -> np.ndarray:
+def _m_eigs_from_lam(
+    lam: np.ndarray, k1: float, k2: float, compact: bool, dim: int = 2
+) -> np.ndarray:
     s1, s2 = _roots(lam, k1, k2)
     s = np.concatenate([s1, s2])
     if not compact:
-        s = np.repeat(s, 2)
+        s = np.repeat(s, dim)
     return s[np.lexsort((s.imag, s.real))]
 
 
-def eigenvalues(G: GraphLike, k1: float, k2: float, *, compact: bool = False) -> np.ndarray:
-    """Eigenvalues of ``M`` (4N,) (or of ``M0`` (2N,) with ``compact``), complex, sorted by
+def eigenvalues(
+    G: GraphLike, k1: float, k2: float, *, compact: bool = False, dim: int = 2
+) -> np.ndarray:
+    """Eigenvalues of ``M`` (2dN,) (or of ``M0`` (2N,) with ``compact``), complex, sorted by
     real part.  Computed from the eigenvalues of ``L + B`` (each ``lam`` gives the roots of
-    ``s^2 + k2 lam s + k1 lam``); dense."""
-    return _m_eigs_from_lam(lb_eigenvalues(G), _gain(k1, "k1"), _gain(k2, "k2"), compact)
+    ``s^2 + k2 lam s + k1 lam``, ``dim`` times each); dense."""
+    return _m_eigs_from_lam(lb_eigenvalues(G), _gain(k1, "k1"), _gain(k2, "k2"), compact,
+                            _dim(dim))  # fmt: skip
 
 
 def _hurwitz_tol(s: np.ndarray) -> float:
@@ -206,32 +225,34 @@ def is_hurwitz(G: GraphLike, k1: float, k2: float, *, tol: float | None = None) 
 
 
 def lyapunov(
-    G: GraphLike, k1: float, k2: float, Q: ArrayLike | None = None, *, compact: bool = False
+    G: GraphLike, k1: float, k2: float, Q: ArrayLike | None = None, *, compact: bool = False,
+    dim: int = 2,
 ) -> np.ndarray:
     """Solve ``M^T P + P M = -Q`` for ``P`` (dense).
 
     Parameters
     ----------
     Q : array_like, optional
-        Symmetric positive definite, (4N, 4N) (or (2N, 2N) with ``compact``, where ``M0``
-        replaces ``M``).  Default identity; then ``P = P0 (x) I_2`` is computed from the compact
-        problem, which is 8x cheaper.
+        Symmetric positive definite, (2dN, 2dN) (4N in the plane; (2N, 2N) with ``compact``,
+        where ``M0`` replaces ``M``).  Default identity; then ``P = P0 (x) I_d`` is computed
+        from the compact problem, which is much cheaper.
 
     Returns
     -------
-    P : ndarray, (4N, 4N) or (2N, 2N)
+    P : ndarray, (2dN, 2dN) or (2N, 2N)
         Symmetric positive definite iff ``M`` is Hurwitz (for positive definite ``Q``).
     """
+    dim = _dim(dim)
     g = _lb(G)
     n = g.shape[0]
-    size = 2 * n if compact else 4 * n
+    size = 2 * n if compact else 2 * dim * n
     if Q is None:
         m0 = system_matrix(g, k1, k2, compact=True)
         p0 = sla.solve_continuous_lyapunov(m0.T, -np.eye(2 * n))
         p0 = 0.5 * (p0 + p0.T)
-        return p0 if compact else np.kron(p0, np.eye(2))
+        return p0 if compact else np.kron(p0, np.eye(dim))
     q = _check_q(Q, size, n)
-    m = system_matrix(g, k1, k2, compact=compact)
+    m = system_matrix(g, k1, k2, compact=compact, dim=dim)
     p = sla.solve_continuous_lyapunov(m.T, -q)
     return 0.5 * (p + p.T)
 

@@ -8,6 +8,12 @@
 * :func:`animate`: an animated GIF (or MP4 when ffmpeg is available) with agent discs drawn to
   scale.
 
+3-D runs (``result.dim == 3``): :func:`plot_trajectories` draws the paths in a 3-D axes with
+the spheres and boxes of the scenario, plus the closest approach with the agents drawn as
+spheres to scale; :func:`plot_errors` has one panel per axis (e_x, e_y, e_z); :func:`animate`
+shows a top view (x-y) and a side view (x-z), where each agent sphere projects to a disc of
+its radius.
+
 Every function returns a :class:`matplotlib.figure.Figure` (or the written path) and never
 touches global pyplot state, so it works the same in scripts, tests and notebooks.
 """
@@ -111,7 +117,7 @@ def plot_trajectories(
     snapshots: int | None = None,
     title: str | None = None,
     zoom: bool = True,
-    figsize: tuple[float, float] = (10.0, 6.0),
+    figsize: tuple[float, float] | None = None,
 ) -> Figure:
     """Paths of all agents and the leader (the paper's Fig. 3/4).
 
@@ -127,13 +133,17 @@ def plot_trajectories(
     zoom : bool
         Add a panel with the closest approach of two agents, discs drawn to scale (runs of
         at most 12 agents).
-    figsize : (float, float)
-        Inches.
+    figsize : (float, float), optional
+        Inches (default (10, 6); 3-D runs (11, 6.5)).
 
     Returns
     -------
     matplotlib.figure.Figure
     """
+    if result.positions.shape[2] == 3:
+        return _plot_trajectories_3d(result, title=title, zoom=zoom,
+                                     figsize=figsize or (11.0, 6.5))  # fmt: skip
+    figsize = figsize or (10.0, 6.0)
     pos = result.positions
     n = result.n_agents
     colors = _colors(n)
@@ -228,13 +238,152 @@ def _draw_zoom(ax: Any, result: SimulationResult, colors: list[Any]) -> None:
     ax.set_xlabel("discs drawn to scale", fontsize=7)
 
 
+# --------------------------------------------------------------------------- 3-D
+
+
+def _sphere_mesh(centre: np.ndarray, radius: float, k: int = 16) -> tuple[np.ndarray, ...]:
+    u = np.linspace(0.0, 2.0 * np.pi, k + 1)
+    w = np.linspace(0.0, np.pi, k // 2 + 1)
+    x = centre[0] + radius * np.outer(np.cos(u), np.sin(w))
+    y = centre[1] + radius * np.outer(np.sin(u), np.sin(w))
+    z = centre[2] + radius * np.outer(np.ones_like(u), np.cos(w))
+    return x, y, z
+
+
+def _draw_solids_3d(ax: Any, result: SimulationResult) -> None:
+    """The scenario's spheres (translucent surfaces) and boxes (wire edges)."""
+    from .solids import Box, Sphere
+
+    for k, s in enumerate(getattr(result.scenario, "solids", ())):
+        label = "obstacle" if k == 0 else None
+        if isinstance(s, Sphere):
+            ax.plot_surface(*_sphere_mesh(s.center, s.radius, 24), color="0.6", alpha=0.35,
+                            lw=0, label=label)  # fmt: skip
+        elif isinstance(s, Box):
+            lo, hi = s.lo, s.hi
+            for a in range(3):  # the 12 edges: 4 parallel to each axis
+                b, c = [i for i in range(3) if i != a]
+                for vb in (lo[b], hi[b]):
+                    for vc in (lo[c], hi[c]):
+                        seg = np.empty((2, 3))
+                        seg[:, a] = (lo[a], hi[a])
+                        seg[:, b] = vb
+                        seg[:, c] = vc
+                        ax.plot(*seg.T, color="0.3", lw=1.0, label=label)
+                        label = None
+
+
+def _draw_solids_2d(ax: Any, result: SimulationResult, view: tuple[int, int]) -> None:
+    """The 3-D obstacles projected on the coordinate plane ``view`` (a sphere is a disc,
+    a box a rectangle)."""
+    from matplotlib.patches import Rectangle
+
+    from .solids import Sphere
+
+    a, b = view
+    for s in getattr(result.scenario, "solids", ()):
+        if isinstance(s, Sphere):
+            ax.add_patch(Circle((s.center[a], s.center[b]), s.radius, fc="0.75", ec="0.3",
+                                lw=1))  # fmt: skip
+        else:
+            ax.add_patch(Rectangle((s.lo[a], s.lo[b]), s.hi[a] - s.lo[a], s.hi[b] - s.lo[b],
+                                   fc="0.75", ec="0.3", lw=1))  # fmt: skip
+
+def _equal_box(ax: Any, pts: np.ndarray) -> None:
+    """Equal scale on the three axes (spheres look round) around the points (m, 3)."""
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) * 1.05 + 1e-9
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+
+
+def _plot_trajectories_3d(
+    result: SimulationResult, *, title: str | None, zoom: bool, figsize: tuple[float, float]
+) -> Figure:
+    """Paths in 3-D, leader path, start/end markers, obstacles; the closest approach with the
+    agents drawn as spheres to scale."""
+    pos = result.positions
+    n = result.n_agents
+    colors = _colors(n)
+    many = n > _MANY
+    sc = result.scenario
+    zoom = zoom and n >= 2
+    fig = _new_figure(figsize)
+    if zoom:
+        gs = fig.add_gridspec(1, 2, width_ratios=[1.6, 1])
+        ax = fig.add_subplot(gs[0, 0], projection="3d")
+        ax_z = fig.add_subplot(gs[0, 1], projection="3d")
+    else:
+        ax = fig.add_subplot(projection="3d")
+        ax_z = None
+    _draw_solids_3d(ax, result)
+    pts = [pos.reshape(-1, 3)]
+    if sc.is_formation:
+        lp = result.leader_position
+        ax.plot(lp[:, 0], lp[:, 1], lp[:, 2], "k--", lw=1.2, label="leader 0")
+        ax.scatter(*lp[0], color="white", edgecolors="k", s=25)
+        ax.scatter(*lp[-1], color="k", marker="s", s=25)
+        pts.append(lp)
+    for s in getattr(sc, "solids", ()):
+        lo = getattr(s, "lo", None)
+        pts.append(np.stack([s.lo, s.hi]) if lo is not None
+                   else np.stack([s.center - s.radius, s.center + s.radius]))  # fmt: skip
+    lw = 0.6 if many else 1.4
+    for i in range(n):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], pos[:, i, 2], color=colors[i], lw=lw,
+                label=None if many else f"agent {i + 1}")  # fmt: skip
+    ms = 9 if many else 30
+    ax.scatter(pos[0, :, 0], pos[0, :, 1], pos[0, :, 2], s=ms, facecolors="white",
+               edgecolors=colors, label="start", depthshade=False)  # fmt: skip
+    ax.scatter(pos[-1, :, 0], pos[-1, :, 1], pos[-1, :, 2], s=ms, marker="s", c=colors,
+               label="end", depthshade=False)  # fmt: skip
+    _equal_box(ax, np.concatenate(pts))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
+    ax.set_title(title or f"{sc.name}: trajectories ({ca})")
+    if not many:
+        ax.legend(loc="upper left", fontsize=7, frameon=False, ncols=2)
+    if ax_z is not None:
+        _draw_zoom_3d(ax_z, result, colors)
+    return fig
+
+
+def _draw_zoom_3d(ax: Any, result: SimulationResult, colors: list[Any]) -> None:
+    """The closest approach of the run: every agent near it as a sphere of its radius."""
+    from .metrics import pair_clearance
+
+    pos = result.positions
+    mins, pairs, _ = pair_clearance(pos, result.radius)
+    r = int(np.argmin(mins))
+    i, j = pairs[r]
+    centre = 0.5 * (pos[r, i] + pos[r, j])
+    r_max = float(result.radius.max())
+    half = max(4.0 * r_max, 0.6 * float(np.linalg.norm(pos[r, i] - pos[r, j]))) + 2.0 * r_max
+    near = np.flatnonzero(np.max(np.abs(pos[r] - centre), axis=1) <= half + r_max)
+    for k in near:
+        ax.plot_surface(*_sphere_mesh(pos[r, k], float(result.radius[k])), color=colors[k],
+                        alpha=0.9, lw=0, shade=True)  # fmt: skip
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    ax.tick_params(labelsize=6)
+    ax.set_title(f"closest approach, t = {result.time[r]:g} s\nagents {i + 1} & {j + 1}, "
+                 f"clearance {mins[r]:.3g} m (spheres to scale)", fontsize=8)  # fmt: skip
+
+
 def plot_errors(
     result: SimulationResult,
     *,
     title: str | None = None,
-    figsize: tuple[float, float] = (9.0, 8.5),
+    figsize: tuple[float, float] | None = None,
 ) -> Figure:
-    """Formation tracking error on X and Y of every agent over time (the paper's Fig. 5).
+    """Formation tracking error on X and Y (and Z in 3-D) of every agent over time (the
+    paper's Fig. 5).
 
     A third panel shows the size of the error on a log scale (max and RMS over agents), a
     fourth the minimum pairwise clearance (distance minus the sum of radii), which must stay
@@ -247,15 +396,16 @@ def plot_errors(
     """
     from .metrics import pair_clearance
 
-    fig = _new_figure(figsize)
-    axes = fig.subplots(4, 1, sharex=True, height_ratios=[3, 3, 2, 2])
     err = result.formation_error
+    d = err.shape[2]
+    fig = _new_figure(figsize or ((9.0, 8.5) if d == 2 else (9.0, 10.5)))
+    axes = fig.subplots(d + 2, 1, sharex=True, height_ratios=[3] * d + [2, 2])
     t = result.time
     n = result.n_agents
     colors = _colors(n)
     many = n > _MANY
     styles = ["-", "--", ":", "-."]  # agents with equal errors stay distinguishable
-    for k, (ax, comp) in enumerate(zip(axes[:2], "XY")):
+    for k, (ax, comp) in enumerate(zip(axes[:d], "XYZ")):
         for i in range(n):
             ax.plot(t, err[:, i, k], color=colors[i], lw=0.6 if many else 1.4,
                     ls="-" if many else styles[i % 4],
@@ -264,15 +414,16 @@ def plot_errors(
         ax.set_ylabel(f"e_{comp.lower()} (m)")
         ax.set_title(f"{comp}-axis position tracking error", fontsize=10, loc="left")
     # the size of the error on a log scale: how far it converges (to rounding, or a residual)
-    norm = np.hypot(err[..., 0], err[..., 1])
-    axes[2].semilogy(t, np.maximum(norm.max(axis=1), 1e-16), color="k", lw=1.0,
-                     label="max over agents")  # fmt: skip
-    axes[2].semilogy(t, np.maximum(np.sqrt(np.mean(norm**2, axis=1)), 1e-16), color="0.5",
-                     lw=1.0, ls="--", label="rms over agents")  # fmt: skip
-    axes[2].set_ylabel("|e| (m)")
-    axes[2].set_title("size of the error (log scale)", fontsize=10, loc="left")
-    axes[2].legend(loc="upper right", fontsize=8)
-    ax_c = axes[3]
+    norm = np.hypot(err[..., 0], err[..., 1]) if d == 2 else np.sqrt(np.sum(err**2, axis=-1))
+    ax_n = axes[d]
+    ax_n.semilogy(t, np.maximum(norm.max(axis=1), 1e-16), color="k", lw=1.0,
+                  label="max over agents")  # fmt: skip
+    ax_n.semilogy(t, np.maximum(np.sqrt(np.mean(norm**2, axis=1)), 1e-16), color="0.5",
+                  lw=1.0, ls="--", label="rms over agents")  # fmt: skip
+    ax_n.set_ylabel("|e| (m)")
+    ax_n.set_title("size of the error (log scale)", fontsize=10, loc="left")
+    ax_n.legend(loc="upper right", fontsize=8)
+    ax_c = axes[d + 1]
     if n >= 2:
         mins, _, _ = pair_clearance(result.positions, result.radius)
         ax_c.plot(t, mins, color="tab:red", lw=1.0, label="min pairwise clearance")
@@ -340,46 +491,63 @@ def animate(
     frames = np.unique(np.linspace(0, T - 1, min(max_frames, T)).round().astype(int))
     colors = _colors(n)
     lp = result.leader_position
-    pts = pos.reshape(-1, 2)
+    # 2-D: the plane; 3-D: a top view (x-y) and a side view (x-z), where every agent sphere
+    # projects to a disc of its radius (so the discs are still to scale)
+    views = [(0, 1)] if pos.shape[2] == 2 else [(0, 1), (0, 2)]
+    pts = pos.reshape(-1, pos.shape[2])
     if result.scenario.is_formation:
         pts = np.concatenate([pts, lp])
     r_max = float(result.radius.max())
-    lo = pts.min(axis=0) - 2 * r_max - 1.0
-    hi = pts.max(axis=0) + 2 * r_max + 1.0
-    span = hi - lo
+    lo_all = pts.min(axis=0) - 2 * r_max - 1.0
+    hi_all = pts.max(axis=0) + 2 * r_max + 1.0
     width = 7.0
-    height = float(np.clip(width * 0.86 * span[1] / span[0] + 0.9, 3.0, 8.0))
+    heights = [0.86 * width * (hi_all[b] - lo_all[b]) / (hi_all[a] - lo_all[a])
+               for a, b in views]  # fmt: skip
+    height = float(np.clip(sum(heights) + 0.9 * len(views), 3.0, 8.0 if len(views) == 1 else 9.0))
     # no layout engine: it would re-run on every frame (most of the time went there)
     fig = _new_figure((width, height), layout=None)
-    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.7 / height, top=1 - 0.45 / height)
-    ax = fig.add_subplot()
-    _draw_obstacles(ax, result)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.grid(True, lw=0.4, alpha=0.5)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    discs = [Circle(pos[0, i], result.radius[i], fc=colors[i], ec="k", lw=0.4, zorder=3)
-             for i in range(n)]  # fmt: skip
-    for d in discs:
-        ax.add_patch(d)
-    trails = [ax.plot([], [], color=colors[i], lw=0.8, alpha=0.6)[0] for i in range(n)]
-    leader = ax.plot([], [], "k+", ms=10, mew=1.5, zorder=4)[0]
-    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9)
-    ax.set_title(f"{result.scenario.name}")
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.7 / height, top=1 - 0.45 / height,
+                        hspace=0.35)  # fmt: skip
+    axes = fig.subplots(len(views), 1, squeeze=False)[:, 0]
+    discs: list[list[Any]] = []
+    trails: list[list[Any]] = []
+    leaders = []
+    for ax, (a, b) in zip(axes, views):
+        if len(views) == 1:
+            _draw_obstacles(ax, result)
+        else:
+            _draw_solids_2d(ax, result, (a, b))
+        ax.set_xlim(lo_all[a], hi_all[a])
+        ax.set_ylim(lo_all[b], hi_all[b])
+        ax.set_aspect("equal")
+        ax.grid(True, lw=0.4, alpha=0.5)
+        ax.set_xlabel(f"{'xyz'[a]} (m)")
+        ax.set_ylabel(f"{'xyz'[b]} (m)")
+        dv = [Circle((pos[0, i, a], pos[0, i, b]), result.radius[i], fc=colors[i], ec="k",
+                     lw=0.4, zorder=3) for i in range(n)]  # fmt: skip
+        for c in dv:
+            ax.add_patch(c)
+        discs.append(dv)
+        trails.append([ax.plot([], [], color=colors[i], lw=0.8, alpha=0.6)[0]
+                       for i in range(n)])  # fmt: skip
+        leaders.append(ax.plot([], [], "k+", ms=10, mew=1.5, zorder=4)[0])
+    label = axes[0].text(0.02, 0.97, "", transform=axes[0].transAxes, va="top", fontsize=9)
+    axes[0].set_title(f"{result.scenario.name}" + (" (top and side views)" if len(views) > 1
+                                                    else ""))  # fmt: skip
     step_rows = max(1, int(round((T - 1) / max(len(frames) - 1, 1))))
 
     def update(f: int) -> list[Any]:
         r = frames[f]
         r0 = max(0, r - trail * step_rows)
-        for i in range(n):
-            discs[i].center = (pos[r, i, 0], pos[r, i, 1])
-            trails[i].set_data(pos[r0 : r + 1, i, 0], pos[r0 : r + 1, i, 1])
-        if result.scenario.is_formation:
-            leader.set_data([lp[r, 0]], [lp[r, 1]])
+        for v, (a, b) in enumerate(views):
+            for i in range(n):
+                discs[v][i].center = (pos[r, i, a], pos[r, i, b])
+                trails[v][i].set_data(pos[r0 : r + 1, i, a], pos[r0 : r + 1, i, b])
+            if result.scenario.is_formation:
+                leaders[v].set_data([lp[r, a]], [lp[r, b]])
         label.set_text(f"t = {result.time[r]:.2f} s")
-        return [*discs, *trails, leader, label]
+        return [*(c for dv in discs for c in dv), *(t for tv in trails for t in tv), *leaders,
+                label]
 
     anim = FuncAnimation(fig, update, frames=len(frames), blit=False)
     writer = PillowWriter(fps=fps) if suffix == ".gif" else FFMpegWriter(fps=fps)
