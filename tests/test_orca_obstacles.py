@@ -179,6 +179,30 @@ def _convex_polygon(rng, centre, k, r):
     return np.column_stack([centre[0] + r * np.cos(ang), centre[1] + r * np.sin(ang)])
 
 
+def in_free_space(point, polygons) -> bool:
+    """True when ``point`` is outside every solid polygon and inside every room.
+
+    A polygon of 3 or more vertices is solid when counter-clockwise (positive signed area) and
+    a room (agents live inside) when clockwise; 2-vertex segments enclose nothing.  Inside is
+    decided by the even-odd ray rule, written here independently of the kernels."""
+    x, y = float(point[0]), float(point[1])
+    for poly in polygons:
+        pts = np.asarray(poly, dtype=np.float64)
+        if len(pts) < 3:
+            continue
+        xs, ys = pts[:, 0], pts[:, 1]
+        area = 0.5 * float(np.sum(xs * np.roll(ys, -1) - np.roll(xs, -1) * ys))
+        inside = False
+        for k in range(len(pts)):
+            x1, y1 = xs[k], ys[k]
+            x2, y2 = xs[(k + 1) % len(pts)], ys[(k + 1) % len(pts)]
+            if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+                inside = not inside
+        if inside == (area > 0.0):  # inside a solid, or outside a room
+            return False
+    return True
+
+
 def random_world(seed: int) -> Obstacles:
     rng = np.random.default_rng(seed)
     polys = []
@@ -307,7 +331,13 @@ def test_kernel_matches_naive_on_random_worlds(seed, n_agents, data):
 @given(seed=st.integers(0, 2**31))
 def test_zero_velocity_is_allowed_when_not_colliding(seed):
     """Standing still never collides with a static obstacle, so it satisfies every obstacle
-    line of an agent that does not touch an obstacle (up to rounding)."""
+    line of an agent that stands in free space and does not touch an obstacle (up to
+    rounding).
+
+    Free space matters: an agent inside a solid polygon (counter-clockwise) or outside a
+    clockwise room is *in* the obstacle even when it is far from every edge, and there RVO2's
+    lines push it out, so ``v = 0`` may violate them (by 0.5 m/s for seed 1767259309: an agent
+    at 13.3 m from the centre, outside a room of radius 11-14).  Those agents are skipped."""
     obst = random_world(seed)
     rng = np.random.default_rng(seed + 7)
     checked = 0
@@ -321,10 +351,12 @@ def test_zero_velocity_is_allowed_when_not_colliding(seed):
             (math.sqrt(d) for d, _ in brute_obstacle_neighbors(pos, 1e12, obst)),
             default=math.inf,
         )
-        if gap <= radius * 1.001:
+        if gap <= radius * 1.001 or not in_free_space(pos, obst.polygons):
             continue
         got = kernel_lines(obst, pos, vel, radius, th, ms)
-        # violation of line (q, d) at v = 0 is det(d, q - 0) > 0
+        # violation of line (q, d) at v = 0 is det(d, q - 0) > 0.  In exact arithmetic it is
+        # <= 0; the line points are O(30 m/s) here (distances up to ~30 m over time horizons
+        # >= 0.5 s), so the rounding of det is ~1e-14 and 1e-9 leaves a wide margin.
         viol = got[:, 2] * got[:, 1] - got[:, 3] * got[:, 0]
         assert np.all(viol <= 1e-9), (pos, vel, radius, th, ms, got, viol)
         checked += 1

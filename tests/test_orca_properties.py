@@ -99,6 +99,41 @@ def test_matches_naive(scene):
     np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
 
 
+_U = 2.0**-53  # unit roundoff of float64
+
+
+def speed_rounding_bound(lines, radius: float) -> float:
+    """How far above ``radius`` rounding can put the speed of an LP result (m/s).
+
+    A result on the speed circle comes from linear program 1 on some line with point ``p``
+    (RVO2's own formula): ``t = -dot +- sqrt(disc)`` with ``disc = dot^2 + R^2 - |p|^2`` and
+    ``v = p + t d``.  In exact arithmetic ``|v|^2 = R^2 + (disc_computed - disc)``, so the excess
+    of ``|v|^2`` over ``R^2`` is the rounding of ``disc`` (a few units of ``u (dot^2 + R^2 +
+    |p|^2) <= 2u (|p|^2 + R^2)`` each) plus the rounding of ``t`` and of ``p + t d`` (of order
+    ``u |t| |v|``, ``|t| <= |p| + R``): at most ``16 u (|p| + R)^2`` (a factor ~2 of
+    slack over the sum of those terms).  Hence ``|v| - R <= 16 u (|p| + R)^2 / R``.
+
+    The line may be one of linear program 3's *projected* lines, whose point is the
+    intersection of two constraint lines: ``p_i + s d_i`` with ``|s| = |num / det|`` and
+    ``|det| > 1e-5`` (RVO2's epsilon), so ``|p|`` can reach ``1e5`` times the scene's scale.
+    That is why RVO2's double build itself returns speeds up to 1.5e-8 above ``max_speed`` on
+    LP3 rows (e.g. ``_scene(29, 29, "dense", False)`` with the "mixed" polygons), and why the
+    bound takes the largest such point over all pairs of lines, not only the given lines.
+    """
+    if radius <= 0.0:
+        return 0.0
+    big = max((float(np.hypot(pt[0], pt[1])) for pt, _ in lines), default=0.0)
+    for a, (p, d) in enumerate(lines):
+        for q, e in lines[:a]:
+            det = d[0] * e[1] - d[1] * e[0]
+            if abs(det) > 1e-5:
+                s = (e[0] * (p[1] - q[1]) - e[1] * (p[0] - q[0])) / det
+                big = max(big, float(np.hypot(p[0] + s * d[0], p[1] + s * d[1])))
+            else:  # the parallel case of LP3 projects through the midpoint
+                big = max(big, float(np.hypot(0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]))))
+    return 16.0 * _U * (big + radius) ** 2 / radius
+
+
 @settings(max_examples=80)
 @given(scenes)
 def test_feasible_result_satisfies_every_half_plane(scene):
@@ -107,12 +142,13 @@ def test_feasible_result_satisfies_every_half_plane(scene):
     obstacles = Obstacles(POLYGON_SETS[poly_key]) if POLYGON_SETS[poly_key] else None
     got = compute_velocities(pos, vel, pref, time_step=0.25, obstacles=obstacles, **params)
     speed = np.hypot(got[:, 0], got[:, 1])
-    assert np.all(speed <= params["max_speed"] * (1.0 + 1e-12) + 1e-12)
     for i in range(n):
         lines, _ = naive_orca_lines(i, pos, vel, params["radius"], params["max_speed"],
                                     params["neighbor_dist"], params["max_neighbors"],
                                     params["time_horizon"], params["time_horizon_obst"], 0.25,
                                     obstacles)
+        bound = speed_rounding_bound(lines, params["max_speed"][i])
+        assert speed[i] <= params["max_speed"][i] + bound, (i, speed[i], bound)
         fail, _ = naive_lp2(lines, params["max_speed"][i], tuple(pref[i]), False)
         if fail == len(lines):
             v = tuple(got[i])
@@ -229,7 +265,13 @@ def test_grid_neighbors_match_brute_force(seed, n, layout, h):
     kmax = rng.integers(0, 15, n)
     if h == "auto":
         h = choose_cell_size(pos, nd, kmax)
-        assert h > 0.0
+        # 0.0 means "no agent searches" (every max_neighbors or neighbor_dist is 0): then no
+        # grid is built and every list is empty, which the brute force must agree with.
+        searching = np.any((kmax > 0) & (nd > 0.0))
+        assert (h > 0.0) == bool(searching)
+        if not searching:
+            assert all(naive_neighbors(pos, i, nd[i], kmax[i]) == [] for i in range(n))
+            return
     got = _all_neighbors(pos, nd, kmax, float(h))
     for i in range(n):
         assert got[i] == naive_neighbors(pos, i, nd[i], kmax[i]), i
