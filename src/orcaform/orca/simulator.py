@@ -60,9 +60,13 @@ class Simulator:
     10.0
     """
 
+    #: The per-agent parameters and their defaults (a subclass for another engine, such as
+    #: :class:`orcaform.avo.Simulator`, replaces them and :meth:`_validate_params`).
+    AGENT_DEFAULTS: dict[str, float | int] = AGENT_DEFAULTS
+
     def __init__(self, time_step: float, **agent_defaults: Any):
         self.time_step = _scalar(time_step, "time_step")
-        self._defaults: dict[str, Any] = dict(AGENT_DEFAULTS)
+        self._defaults: dict[str, Any] = dict(self.AGENT_DEFAULTS)
         self._defaults["velocity"] = (0.0, 0.0)
         self._defaults.update(self._check_keys(agent_defaults, "agent_defaults"))
         self._n = 0
@@ -74,15 +78,20 @@ class Simulator:
         self.global_time = 0.0
 
     # ------------------------------------------------------------------ set-up
-    @staticmethod
-    def _check_keys(values: dict[str, Any], where: str) -> dict[str, Any]:
-        known = set(AGENT_DEFAULTS) | set(_VECTOR_KEYS)
+    @classmethod
+    def _check_keys(cls, values: dict[str, Any], where: str) -> dict[str, Any]:
+        known = set(cls.AGENT_DEFAULTS) | set(_VECTOR_KEYS)
         unknown = sorted(set(values) - known)
         if unknown:
             raise InputError(
                 f"{where}: unknown key(s) {unknown}; expected some of {sorted(known)}"
             )
         return values
+
+    @staticmethod
+    def _validate_params(params: dict[str, Any]) -> None:
+        """The same checks as compute_velocities, on one agent's values."""
+        _validate_orca_params(params)
 
     def _grow(self, cap: int) -> None:
         new: dict[str, np.ndarray] = {}
@@ -91,7 +100,7 @@ class Simulator:
             if key in self._arrays:
                 arr[: self._n] = self._arrays[key][: self._n]
             new[key] = arr
-        for key in AGENT_DEFAULTS:
+        for key in self.AGENT_DEFAULTS:
             arr = np.zeros(cap, dtype=np.int64 if key == "max_neighbors" else np.float64)
             if key in self._arrays:
                 arr[: self._n] = self._arrays[key][: self._n]
@@ -109,13 +118,13 @@ class Simulator:
         vel = _vector(values["velocity"], "velocity")
         pref = _vector(values.get("pref_velocity", (0.0, 0.0)), "pref_velocity")
         params = {}
-        for key in AGENT_DEFAULTS:
+        for key in self.AGENT_DEFAULTS:
             value = values[key]
             if np.ndim(value) != 0:
                 raise InputError(f"{key} must be a scalar for one agent, got {value!r}")
             params[key] = value
         # Reuse the library's validation for the parameter values.
-        _validate_params(params)
+        self._validate_params(params)
         if self._n == self._cap:
             self._grow(2 * self._cap)
         i = self._n
@@ -219,7 +228,7 @@ class Simulator:
 
     def agent_params(self) -> dict[str, np.ndarray]:
         """The per-agent parameter arrays (n,), read-only views, keyed like the defaults."""
-        return {key: self._view(key) for key in AGENT_DEFAULTS}
+        return {key: self._view(key) for key in self.AGENT_DEFAULTS}
 
     @property
     def obstacles(self) -> Obstacles | None:
@@ -237,7 +246,7 @@ def _vector(value: Any, name: str) -> np.ndarray:
     return arr
 
 
-def _validate_params(params: dict[str, Any]) -> None:
+def _validate_orca_params(params: dict[str, Any]) -> None:
     """The same checks as compute_velocities, on one agent's values."""
     try:
         for key in ("radius", "time_horizon", "time_horizon_obst"):
