@@ -125,3 +125,25 @@ def test_reference_inputs_are_consistent(avo2_reference_dir):
     prev, nxt = data[:-n], data[n:]
     assert np.array_equal(nxt[:, 2:4], prev[:, 6:8])
     assert np.array_equal(nxt[:, 0:2], prev[:, 0:2] + (prev[:, 6:8] * dt).astype(np.float32))
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_naive_model_reproduces_double_build(avo2_reference_dir, name):
+    """The slow naive model (tests/naive_avo.py), which the property tests compare the kernels
+    with, is itself checked against AVO2's double build on a few logged steps."""
+    from naive_avo import naive_avo_velocities
+
+    meta = json.loads((avo2_reference_dir / f"{name}.json").read_text())
+    rows = pd.read_csv(avo2_reference_dir / f"{name}.csv.gz").to_numpy()
+    f64 = pd.read_csv(avo2_reference_dir / f"{name}.f64.csv.gz").to_numpy()
+    data = _f32(rows[:, 2:])
+    params = _params(meta)
+    n = meta["num_agents"]
+    agents = range(n) if n <= 64 else range(0, n, 10)
+    for step in (0, 1, len(rows) // n // 2):
+        block = data[step * n:(step + 1) * n]
+        got = naive_avo_velocities(block[:, 0:2], block[:, 2:4], block[:, 4:6], **params)
+        want = f64[step * n:(step + 1) * n, 2:4]
+        # The README's own independent model matched to <= 6.9e-18 (neighbour ties).
+        np.testing.assert_allclose(np.array(got)[list(agents)], want[list(agents)],
+                                   rtol=0.0, atol=1e-15)
