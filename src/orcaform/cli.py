@@ -4,6 +4,7 @@
 ``orcaform check SCENARIO``  stability report of the scenario's graph, gains and dt
 ``orcaform list``            the built-in scenarios
 ``orcaform sweep SWEEP``     a parameter sweep on Dask (``orcaform.sweep``)
+``orcaform view DIR``        write DIR/viewer.html (``orcaform.viewer``) and open it
 
 Every user mistake (unknown scenario, malformed file, bad value, graph without spanning
 tree, bad option) is one line on stderr and exit code 2, never a traceback -- except that
@@ -69,6 +70,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-avoidance", action="store_true",
                    help="switch ORCA off: pure formation control (v_new = v_pref)")
     r.add_argument("--animate", action="store_true", help="also write animation.gif")
+    r.add_argument("--html", action="store_true", help="also write viewer.html, the "
+                   "interactive viewer (orcaform view)")  # fmt: skip
     r.add_argument("--dt", type=float, metavar="S", help="override the time step (s)")
     r.add_argument("--duration", type=float, metavar="S", help="override the duration (s)")
     r.add_argument("--seed", type=int, metavar="N", help="override the seed")
@@ -106,6 +109,15 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--retry-errors", action="store_true",
                    help="run again the runs that failed last time (default: keep their rows)")
     s.set_defaults(handler=_cmd_sweep)
+
+    v = sub.add_parser("view", help="write a run folder's interactive viewer and open it",
+                       description="Write DIR/viewer.html, one self-contained offline page "
+                       "(the run's data and code inlined), for a folder written by "
+                       "`orcaform run`, and open it in the default browser.")
+    v.add_argument("dir", metavar="DIR", help="run folder (the --out of orcaform run)")
+    v.add_argument("--no-open", action="store_true", help="only write the file and print its "
+                   "path")  # fmt: skip
+    v.set_defaults(handler=_cmd_view)
     return p
 
 
@@ -148,6 +160,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep import cli_sweep
 
     return int(cli_sweep(args))
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .viewer import open_in_browser, write_viewer
+
+    path = write_viewer(args.dir)
+    print(path)
+    if not args.no_open and not open_in_browser(path):
+        print(f"orcaform: no browser to open; open {path} yourself", file=sys.stderr)
+    return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -200,6 +222,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from . import viz
 
         written.append(viz.animate(result, out / "animation.gif"))
+    if args.html:
+        from .viewer import write_viewer
+
+        written.append(write_viewer(out))
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:

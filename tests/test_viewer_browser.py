@@ -1,0 +1,317 @@
+"""The viewer in a real headless Chromium (Debian's ``chromium``), driven by Playwright.
+
+Playwright is in the test extra; its own browser downloads are never used: the tests launch
+the system Chromium through ``executable_path`` (``$ORCAFORM_CHROMIUM``, else ``chromium`` on
+the PATH; ``.ci/run`` installs it).  A missing Chromium or Playwright FAILS these tests, it
+does not skip them: the viewer is only tested when a browser really drew it.
+
+For paper-1 and paper-2 (full runs, through ``orcaform run --html``): no console or page
+errors, no request leaves ``file://``, the slider and its label, play/pause, and at the closest
+approach a screenshot whose pixels show the two agents at the distance the trajectory says.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orcaform.cli import main
+
+LAUNCH_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+VIEWPORT = {"width": 1400, "height": 900}
+
+
+def chromium_path() -> str:
+    """The system Chromium; fail (never skip) when there is none."""
+    path = os.environ.get("ORCAFORM_CHROMIUM") or shutil.which("chromium")
+    if not path or not Path(path).exists():
+        pytest.fail("no Chromium: install Debian's chromium (apt-get install -y chromium, as "
+                    ".ci/run does) or set ORCAFORM_CHROMIUM to its path")  # fmt: skip
+    return path
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:  # pragma: no cover - CI installs the test extra
+        pytest.fail("playwright is missing: pip install -e '.[test]'")
+    exe = chromium_path()
+    pw = sync_playwright().start()
+    # launch() gives every browser a fresh temporary profile of its own (--user-data-dir)
+    b = pw.chromium.launch(executable_path=exe, args=LAUNCH_ARGS, headless=True)
+    try:
+        yield b
+    finally:
+        b.close()
+        pw.stop()
+
+
+class Page:
+    """One viewer page plus everything it said and asked for."""
+
+    def __init__(self, browser, html: Path):
+        self.context = browser.new_context(viewport=VIEWPORT, device_scale_factor=1)
+        self.errors: list[str] = []
+        self.requests: list[str] = []
+        self.blocked: list[str] = []
+
+        def route(r):
+            url = r.request.url
+            if url.startswith("file://"):
+                r.continue_()
+            else:
+                self.blocked.append(url)
+                r.abort()
+
+        self.context.route("**/*", route)
+        self.page = self.context.new_page()
+        self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
+        self.page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
+        self.page.on("request", lambda r: self.requests.append(r.url))
+        self.page.goto(html.as_uri())
+        self.wait_until("() => document.body.dataset.ready === '1'", timeout=30.0)
+
+    def wait_until(self, fn: str, arg=None, timeout: float = 10.0) -> None:
+        """Poll ``fn(arg)`` until true (page.wait_for_function evaluates strings with eval,
+        which the page's Content-Security-Policy forbids)."""
+        end = time.monotonic() + timeout
+        while not self.page.evaluate(fn, arg):
+            if time.monotonic() > end:
+                raise AssertionError(f"timed out waiting for {fn}")
+            self.page.wait_for_timeout(25)
+
+    def js(self, expr: str, arg=None):
+        return self.page.evaluate(expr, arg)
+
+    def set_slider(self, value: str) -> None:
+        self.js("v => { const s = document.getElementById('time'); s.value = v; "
+                "s.dispatchEvent(new Event('input', {bubbles: true})); }", value)  # fmt: skip
+
+    def label(self) -> str:
+        return self.page.inner_text("#time-label")
+
+    def canvas_data(self) -> str:
+        return self.js("() => document.querySelector('#views canvas').toDataURL()")
+
+    def screenshot(self) -> np.ndarray:
+        from PIL import Image
+
+        png = self.page.screenshot()
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+    def close(self) -> None:
+        self.context.close()
+
+
+def _run_dir(tmp_path_factory, name: str) -> Path:
+    out = tmp_path_factory.mktemp(name)
+    assert main(["run", name, "--out", str(out), "--html", "--no-figures", "--no-progress"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module", params=["paper-1", "paper-2"])
+def paper(request, tmp_path_factory, browser):
+    """(run folder, metrics, trajectory, open page) of a full paper run."""
+    out = _run_dir(tmp_path_factory, request.param)
+    metrics = json.loads((out / "metrics.json").read_text())
+    with np.load(out / "trajectory.npz") as z:
+        traj = {k: z[k] for k in ("time", "positions", "radius")}
+    page = Page(browser, out / "viewer.html")
+    yield out, metrics, traj, page
+    page.close()
+
+
+def test_loads_offline_without_errors(paper):
+    out, metrics, _, page = paper
+    assert page.errors == []
+    assert page.blocked == []
+    assert page.requests and all(u.startswith("file://") for u in page.requests), page.requests
+    # the panel shows the scenario and its headline numbers
+    assert page.page.inner_text("#title") == metrics["scenario"]
+    text = page.page.inner_text("#metrics-table")
+    assert f"{metrics['min_clearance']:.4g}" in text and "collisions" in text
+    assert page.page.locator("#views canvas").count() == 1 and page.js(
+        "() => document.querySelectorAll('canvas').length") == 2  # fmt: skip
+
+
+def test_slider_sets_time_and_redraws(paper):
+    _, _, _, page = paper
+    page.set_slider("0")
+    before = page.canvas_data()
+    page.set_slider("101.45")
+    assert page.label() == "t = 101.45 s"
+    assert page.js("() => window.orcaformViewer.time()") == pytest.approx(101.45, abs=1e-9)
+    assert page.canvas_data() != before
+    assert page.errors == []
+
+
+def test_play_advances_and_pause_stops(paper):
+    _, _, _, page = paper
+    page.set_slider("20")
+    t0 = page.js("() => window.orcaformViewer.time()")
+    page.page.click("#play")
+    page.wait_until("t0 => window.orcaformViewer.time() > t0 + 0.5", t0)
+    assert page.js("() => window.orcaformViewer.playing()") is True
+    page.page.click("#play")
+    assert page.js("() => window.orcaformViewer.playing()") is False
+    t1 = page.js("() => window.orcaformViewer.time()")
+    page.page.wait_for_timeout(300)
+    assert page.js("() => window.orcaformViewer.time()") == t1  # paused: time stays
+    assert float(page.label().split()[2]) == pytest.approx(t1, abs=1e-6)
+    assert page.errors == []
+
+
+def _extent(img: np.ndarray, c: np.ndarray, u: np.ndarray, color: np.ndarray) -> float:
+    """Distance (px) from c along u to the first pixel that is not ``color``."""
+    s = 0.0
+    while s < 2000:
+        x, y = np.rint(c + s * u).astype(int)
+        if np.abs(img[y, x] - color).sum() > 60:
+            return s
+        s += 0.25
+    raise AssertionError("no edge found")
+
+
+def test_closest_approach_is_drawn_at_the_right_distance(paper):
+    _, metrics, traj, page = paper
+    a, b = metrics["min_clearance_pair"]  # 1-based
+    t = metrics["min_clearance_time"]
+    # the closest-approach event jumps there
+    page.page.click("#events button.closest")
+    assert page.label() == f"t = {page.js('t => window.orcaformViewer.run.formatTime(t)', t)} s"
+    assert page.js("() => window.orcaformViewer.time()") == pytest.approx(t, abs=1e-9)
+    # only the discs: no trails, slots, edges, ids, grid or leader drawn over or beside them
+    for name in ("edges", "slots", "trails", "ids", "grid", "leader"):
+        page.page.uncheck(f"#show-{name}")
+    page.js(f"() => window.orcaformViewer.focus([{a}, {b}], 0.35)")
+    A = page.js(f"() => window.orcaformViewer.agentOnScreen({a})")
+    B = page.js(f"() => window.orcaformViewer.agentOnScreen({b})")
+    img = page.screenshot()
+    k = int(np.argmin(np.abs(traj["time"] - t)))
+    p = traj["positions"][k]
+    true_d = float(np.hypot(*(p[a - 1] - p[b - 1])))
+    scale = A["scale"]
+    assert scale > 50  # zoomed in: one pixel is under 2 cm
+    ca, cb = np.array([A["x"], A["y"]]), np.array([B["x"], B["y"]])
+    # the hook's centres and scale reproduce the trajectory: float32 positions at |x| < 50 m
+    # are exact to ~4e-6 m
+    assert np.hypot(*(ca - cb)) / scale == pytest.approx(true_d, abs=1e-4)
+    u = (ca - cb) / np.hypot(*(ca - cb))
+    perp = np.array([-u[1], u[0]])
+    for c, info, away in ((ca, A, u), (cb, B, -u)):
+        color = np.array(info["color"])
+        # the screenshot has the agent's colour at its claimed centre ...
+        assert np.abs(img[int(round(c[1])), int(round(c[0]))] - color).max() <= 3
+        # ... and a disc of radius r * scale around it, in every direction, including the
+        # one toward the other agent (their edges touch there): so the pixels put the two
+        # centres where the hook says.  2 px: the 1 px outline and anti-aliasing.
+        for direction in (away, -away, perp, -perp):
+            assert _extent(img, c, direction, color) == pytest.approx(info["r"], abs=2.0)
+    # the drawn radii are the agents' radii at the view's scale
+    assert A["r"] / scale == pytest.approx(traj["radius"][a - 1], rel=1e-9)
+    assert B["r"] / scale == pytest.approx(traj["radius"][b - 1], rel=1e-9)
+    # the two discs touch: between them, at most the two outlines (clearance < 1 px)
+    gap_px = np.hypot(*(ca - cb)) - A["r"] - B["r"]
+    assert gap_px / scale == pytest.approx(metrics["min_clearance"], abs=4.0 / scale)
+    assert page.errors == []
+
+
+def test_chart_click_jumps_and_hover_names_the_agent(paper):
+    _, _, _, page = paper
+    page.js("() => window.orcaformViewer.fit()")
+    box = page.page.locator("#chart").bounding_box()
+    left, right = 58, box["width"] - 12  # the chart's plot area (Chart.resize)
+    t_end = page.js("() => window.orcaformViewer.run.t(window.orcaformViewer.run.T - 1)")
+    x = left + 0.25 * (right - left)
+    page.page.mouse.click(box["x"] + x, box["y"] + box["height"] / 2)
+    assert page.js("() => window.orcaformViewer.time()") == pytest.approx(0.25 * t_end, abs=1.0)
+    # hover agent 1
+    page.js("() => window.orcaformViewer.focus([1], 0.2)")
+    A = page.js("() => window.orcaformViewer.agentOnScreen(1)")
+    page.page.mouse.move(A["x"], A["y"])
+    tip = page.page.locator("#tooltip")
+    tip.wait_for(state="visible")
+    text = tip.inner_text()
+    assert text.startswith("agent 1") and "speed" in text and "error" in text
+    assert page.errors == []
+
+
+def test_toggles_change_the_drawing(paper):
+    _, _, _, page = paper
+    page.set_slider("101.45")
+    page.js("() => window.orcaformViewer.fit()")
+    page.page.check("#show-edges")
+    with_edges = page.canvas_data()
+    page.page.uncheck("#show-edges")
+    assert page.canvas_data() != with_edges
+    page.page.check("#show-edges")
+    assert page.canvas_data() == with_edges
+
+
+# --------------------------------------------------------------------------- other layouts
+
+
+def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
+    """The 250-agent circle run, squeezed to 5 MB: decimated, with the note on the page."""
+    out = tmp_path_factory.mktemp("circle")
+    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress"]) == 0
+    from orcaform.viewer import write_viewer
+
+    html = write_viewer(out, out / "small.html", max_bytes=5_000_000)
+    assert html.stat().st_size <= 5_000_000
+    page = Page(browser, html)
+    try:
+        note = page.page.locator("#decimation-note")
+        assert note.is_visible() and "of 3601 recorded rows" in note.inner_text()
+        m = json.loads((out / "metrics.json").read_text())
+        page.page.click("#events button.closest")
+        assert page.js("() => window.orcaformViewer.time()") == pytest.approx(
+            m["min_clearance_time"], abs=1e-9)  # fmt: skip
+        assert page.page.locator("#events button.collision").count() > 0
+        assert page.page.locator("#events button.deadlock").count() > 0
+        assert page.errors == [] and page.blocked == []
+    finally:
+        page.close()
+
+
+def test_three_d_run_gets_a_top_and_a_side_view(tmp_path, browser):
+    """A (T, n, 3) run: two canvases, x-y and x-z, each drawing the agents where they are."""
+    from test_viewer import synthetic_run_3d
+
+    out = synthetic_run_3d(tmp_path)
+    assert main(["view", str(out), "--no-open"]) == 0
+    page = Page(browser, out / "viewer.html")
+    try:
+        assert page.js("() => document.querySelectorAll('#views canvas').length") == 2
+        page.set_slider("1.5")
+        assert page.label() == "t = 1.50 s"
+        with np.load(out / "trajectory.npz") as z:
+            k = int(np.argmin(np.abs(z["time"] - 1.5)))
+            p = z["positions"][k]
+        for view, (ax0, ax1) in enumerate(((0, 1), (0, 2))):
+            A = page.js(f"() => window.orcaformViewer.agentOnScreen(1, {view})")
+            B = page.js(f"() => window.orcaformViewer.agentOnScreen(2, {view})")
+            drawn = math.hypot(A["x"] - B["x"], A["y"] - B["y"]) / A["scale"]
+            true = math.hypot(p[0, ax0] - p[1, ax0], p[0, ax1] - p[1, ax1])
+            assert drawn == pytest.approx(true, abs=1e-4)
+        assert page.errors == [] and page.blocked == []
+    finally:
+        page.close()
