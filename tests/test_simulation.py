@@ -19,6 +19,7 @@ from orcaform.simulation import Simulation, SimulationResult, clamp_speed, goal_
 # Every built-in runs here; the long ones are shortened (the full paper runs are in
 # test_paper.py, the full circle/blocks runs are too long for the suite).
 SHORT = {"circle": 120.0, "blocks": 60.0}  # long enough for the crowds to meet
+SHORT["avo-circle"] = 60.0  # the start only; the full run is in test_avo_loop.py
 
 
 @pytest.mark.parametrize("name", list_scenarios())

@@ -185,6 +185,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             overrides[key] = value
     if args.no_avoidance:
         overrides["collision_avoidance.enabled"] = False
+        overrides["collision_avoidance.method"] = "none"
     sc = load_scenario(args.scenario, overrides or None)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     if out.exists() and not out.is_dir():
@@ -218,6 +219,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         written.append(atomic_savefig(fig, out / "trajectories.png", dpi=120))
         fig = viz.plot_errors(result)
         written.append(atomic_savefig(fig, out / "errors.png", dpi=120))
+        if sc.agents.max_accel is not None:
+            fig = viz.plot_acceleration(result)
+            written.append(atomic_savefig(fig, out / "acceleration.png", dpi=120))
     if args.animate:
         from . import viz
 
@@ -254,7 +258,8 @@ def _g(x: float | None, unit: str = "", fmt: str = ".4g") -> str:
 
 def format_summary(m: dict[str, Any]) -> str:
     """The short table ``orcaform run`` prints, from a metrics dict."""
-    ca = "ORCA on" if m["collision_avoidance"] else "collision avoidance OFF"
+    method = m.get("avoidance_method", "orca" if m["collision_avoidance"] else "none")
+    ca = {"orca": "ORCA on", "avo": "AVO on"}.get(method, "collision avoidance OFF")
     rows = [
         ("min clearance", _g(m["min_clearance"], " m", ".4g")
          + ("  (no overlap)" if (m["min_clearance"] or 0) >= 0 else "  (OVERLAP)")),
@@ -276,6 +281,13 @@ def format_summary(m: dict[str, Any]) -> str:
                  f"mean {m['path_length_mean']:.4g} m"))  # fmt: skip
     rows.append(("peak speed / accel", f"{m['peak_speed']:.4g} m/s, "
                  f"{m['peak_acceleration']:.4g} m/s^2"))  # fmt: skip
+    if m.get("max_accel") is not None:
+        share = m["saturated_step_share"]
+        rows.append(("max_accel", f"{m['max_accel']:g} m/s^2; u saturated in "
+                     + ("-" if share is None else f"{100 * share:.3g} %") + " of steps"))
+        if method == "orca":
+            rows.append(("NOTE", "ORCA ignores max_accel: it may change a velocity by any "
+                         "amount within a step (use collision_avoidance.method = 'avo')"))
     if m["deadlock"]:
         agents = m["deadlock_agents"]
         shown = ", ".join(map(str, agents[:10])) + (" ..." if len(agents) > 10 else "")

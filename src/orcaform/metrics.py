@@ -22,6 +22,10 @@ scenario sets ``record_every > 1``).  Keys:
     stays there until the phase ends (``None`` when that never happens).
 ``path_length_max``, ``path_length_mean``, ``path_length`` (per agent, m); ``peak_speed``
 (m/s); ``peak_acceleration`` (m/s², largest ``|dV| / dt`` between rows).
+``avoidance_method``, ``max_accel`` (m/s², the largest limit; None = unbounded),
+``saturated_step_share`` (share of steps in which some agent's formation input ``u`` was
+clipped to ``max_accel``; None without a limit) and ``saturated_agent_step_share`` (share of
+agent-steps).
 ``deadlock``
     True when some agent is farther than ``deadlock_distance`` from its slot (goal) and
     is nearly still -- relative to its slot, ``|V_i - V_slot| < deadlock_speed``, or
@@ -341,6 +345,7 @@ def compute_metrics(
         out["peak_acceleration"] = float(dv.max())
     else:
         out["peak_acceleration"] = 0.0
+    out.update(_second_order_metrics(result))
 
     # ---- deadlock: far from the slot (goal) and nearly still, for long enough.  "Still" is
     # either relative to the slot or to the (static) world.  The slot P_L + H_i moves with the
@@ -373,4 +378,20 @@ def compute_metrics(
         "distance": float(dl_dist), "speed": float(dl_speed), "time": float(dl_time),
     }  # fmt: skip
     out["wall_time"] = float(result.wall_time)
+    return out
+
+
+def _second_order_metrics(result: Any) -> dict[str, Any]:
+    """The acceleration limit and how often it clipped the formation input."""
+    a = result.scenario.agents
+    sat = getattr(result, "saturated", None)
+    out: dict[str, Any] = {
+        "avoidance_method": getattr(result, "avoidance_method", "orca"),
+        "max_accel": float(np.max(a.max_accel)) if a.max_accel is not None else None,
+        "saturated_step_share": None,
+        "saturated_agent_step_share": None,
+    }
+    if sat is not None and sat.size:
+        out["saturated_step_share"] = float(np.mean(sat > 0))
+        out["saturated_agent_step_share"] = float(sat.sum() / (sat.size * a.n))
     return out

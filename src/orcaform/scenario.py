@@ -58,8 +58,11 @@ _TOP_KEYS = {
 }  # fmt: skip
 _AGENT_KEYS = {
     "positions", "velocities", "radius", "max_speed", "neighbor_dist", "max_neighbors",
-    "time_horizon", "time_horizon_obst", "goals", "pref_speed", "pref_noise",
+    "time_horizon", "time_horizon_obst", "goals", "pref_speed", "pref_noise", "max_accel",
+    "accel_interval", "goal_rule",
 }  # fmt: skip
+#: ``[collision_avoidance] method``: ORCA (RVO2), AVO (AVO2, needs ``agents.max_accel``), none.
+AVOIDANCE_METHODS = ("orca", "avo", "none")
 _LEADER_KEYS = {
     "static": {"start"},
     "line": {"start", "velocity"},
@@ -97,6 +100,13 @@ class AgentSpec:
     pref_noise : float
         Magnitude bound (m/s) of a random perturbation added to every preferred velocity
         each step (RVO2's Blocks example uses 1e-4 to break symmetric deadlocks); 0 = none.
+    max_accel : ndarray, shape (n,), or None
+        Acceleration limits (m/s²); ``None`` = unbounded (the first-order behaviour).
+    accel_interval : ndarray, shape (n,), or None
+        AVO's acceleration intervals (s); ``None`` = the time step.
+    goal_rule : str
+        Goal scenarios: ``"arrive"`` (orcaform's rule, see ``simulation.goal_velocities``) or
+        ``"circle"`` (RVO2's and AVO2's Circle.cc: unit direction, ``g`` itself within 1 m).
     """
 
     positions: np.ndarray
@@ -110,6 +120,9 @@ class AgentSpec:
     goals: np.ndarray | None = None
     pref_speed: np.ndarray | None = None
     pref_noise: float = 0.0
+    max_accel: np.ndarray | None = None
+    accel_interval: np.ndarray | None = None
+    goal_rule: str = "arrive"
 
     @property
     def n(self) -> int:
@@ -138,10 +151,12 @@ class LeaderSpec:
 
 @dataclass(frozen=True)
 class FormationSpec:
-    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``."""
+    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``;
+    ``transitions[c]`` is the blend time (s) of change c (0 = instant)."""
 
     offsets: np.ndarray
     changes: tuple[tuple[float, np.ndarray], ...] = ()
+    transitions: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -177,6 +192,9 @@ class Scenario:
     formation : FormationSpec or None
     collision_avoidance : bool
         ``False`` gives pure formation control (``v_new = v_pref``).
+    avoidance_method : str
+        ``"orca"``, ``"avo"`` or ``"none"`` (``collision_avoidance`` is False exactly for
+        ``"none"``).
     obstacles : tuple of ndarray (k, 2)
         Obstacle polygons (counter-clockwise = solid).
     metrics : MetricsSpec
@@ -203,6 +221,7 @@ class Scenario:
     metrics: MetricsSpec
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    avoidance_method: str = "orca"
 
     # ---------------------------------------------------------------- derived quantities
     @property
@@ -528,8 +547,10 @@ def scenario_from_dict(
         leader = _leader(c, raw["leader"])
         formation = _formation(c, raw["formation"], n)
 
-    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
-    enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
+    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}),
+                 {"enabled", "method"})
+    method = _avoidance_method(c, ca, agents, raw)
+    enabled = method != "none"
 
     obstacles = _obstacles(c, raw.get("obstacles", []))
     mt = c.table("metrics", raw.get("metrics", {}), set(METRICS_DEFAULTS))
@@ -544,7 +565,7 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        source=source, raw=raw,
+        source=source, raw=raw, avoidance_method=method,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)
@@ -595,7 +616,63 @@ def _agents(c: _Checker, value: Any) -> AgentSpec:
         pref_speed=pref_speed,
         pref_noise=c.number("agents.pref_noise", a.get("pref_noise", 0.0), low=0.0,
                             strict=False),  # fmt: skip
+        max_accel=(c.per_agent("agents.max_accel", a["max_accel"], n)
+                   if "max_accel" in a else None),
+        accel_interval=(c.per_agent("agents.accel_interval", a["accel_interval"], n)
+                        if "accel_interval" in a else None),
+        goal_rule=_goal_rule(c, a, goals),
     )
+
+
+def _goal_rule(c: _Checker, a: dict, goals: np.ndarray | None) -> str:
+    rule = a.get("goal_rule", "arrive")
+    if rule not in ("arrive", "circle"):
+        raise c.fail("agents.goal_rule", rule, "'arrive' or 'circle'")
+    if "goal_rule" in a and goals is None:
+        raise ScenarioError(f"{c.source}: agents.goal_rule needs agents.goals",
+                            key="agents.goal_rule")
+    return rule
+
+
+def _avoidance_method(c: _Checker, ca: dict, agents: AgentSpec, raw: dict) -> str:
+    """``collision_avoidance.method``, reconciled with the older ``enabled`` switch."""
+    src = c.source
+    if "method" in ca:
+        method = ca["method"]
+        if method not in AVOIDANCE_METHODS:
+            raise c.fail("collision_avoidance.method", method,
+                         " or ".join(repr(m) for m in AVOIDANCE_METHODS))
+        if "enabled" in ca:
+            enabled = c.boolean("collision_avoidance.enabled", ca["enabled"])
+            if enabled != (method != "none"):
+                raise ScenarioError(
+                    f"{src}: collision_avoidance.enabled = {str(enabled).lower()} contradicts "
+                    f"collision_avoidance.method = {method!r} ('none' is enabled = false); "
+                    "give one of them", key="collision_avoidance.method")
+    else:
+        method = "orca" if c.boolean("collision_avoidance.enabled",
+                                     ca.get("enabled", True)) else "none"
+    if agents.accel_interval is not None and agents.max_accel is None:
+        raise ScenarioError(f"{src}: agents.accel_interval needs agents.max_accel",
+                            key="agents.accel_interval")
+    if method == "avo":
+        if agents.max_accel is None:
+            raise ScenarioError(f"{src}: collision_avoidance.method = 'avo' needs "
+                                "agents.max_accel (m/s^2)", key="agents.max_accel")
+        if raw.get("obstacles"):
+            raise ScenarioError(f"{src}: collision_avoidance.method = 'avo' cannot be combined "
+                                "with [[obstacles]] (AVO has none); use 'orca'",
+                                key="collision_avoidance.method")
+    return method
+
+
+def avoidance_overrides(scenario: Scenario, enabled: bool) -> dict[str, object]:
+    """Dotted-key overrides that switch ``scenario``'s avoidance off (``method = "none"``) or
+    on (its method, or ``"orca"`` when it had none), without contradicting its file."""
+    if not enabled:
+        return {"collision_avoidance.enabled": False, "collision_avoidance.method": "none"}
+    method = scenario.avoidance_method if scenario.avoidance_method != "none" else "orca"
+    return {"collision_avoidance.enabled": True, "collision_avoidance.method": method}
 
 
 def _follower_id(c: _Checker, key: str, value: Any, n: int) -> int:
@@ -696,17 +773,24 @@ def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
     if not isinstance(changes_raw, list):
         raise c.fail("formation.changes", changes_raw, "an array of tables [[formation.changes]]")
     changes = []
+    transitions: list[float] = []
     last = 0.0
     for k, ch in enumerate(changes_raw):
         key = f"formation.changes[{k}]"
-        ch = c.table(key, ch, {"time", "offsets"})
+        ch = c.table(key, ch, {"time", "offsets", "transition"})
         for req in ("time", "offsets"):
             if req not in ch:
                 raise ScenarioError(f"{c.source}: missing key '{key}.{req}'", key=f"{key}.{req}")
         t = c.number(f"{key}.time", ch["time"], low=last)
+        if transitions and t < last + transitions[-1]:
+            raise c.fail(f"{key}.time", ch["time"], f">= {last + transitions[-1]:g} (the "
+                         f"previous change's transition ends then)")
         changes.append((t, c.points(f"{key}.offsets", ch["offsets"], n)))
+        transitions.append(c.number(f"{key}.transition", ch.get("transition", 0.0), low=0.0,
+                                    strict=False))
         last = t
-    return FormationSpec(offsets=offsets, changes=tuple(changes))
+    return FormationSpec(offsets=offsets, changes=tuple(changes),
+                         transitions=tuple(transitions))
 
 
 def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:

@@ -31,6 +31,7 @@ import numpy as np
 from .errors import InputError
 from .io import atomic_save_npz
 from .scenario import Scenario, load_scenario
+from .second_order import circle_goal_velocities, saturate
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -125,6 +126,11 @@ class SimulationResult:
         Whether ORCA was on.
     change_times : ndarray, shape (c,)
         Times (s) at which the formation changed.
+    saturated : ndarray, shape (n_steps,), int64, or None
+        With ``agents.max_accel``: how many agents' formation input ``u`` was clipped to
+        ``max_accel`` in each step (None without a limit).
+    avoidance_method : str
+        ``"orca"``, ``"avo"`` or ``"none"``.
     """
 
     scenario: Scenario
@@ -140,6 +146,8 @@ class SimulationResult:
     collision_avoidance: bool
     change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wall_time: float = 0.0
+    saturated: np.ndarray | None = None
+    avoidance_method: str = "orca"
 
     @property
     def n_agents(self) -> int:
@@ -215,7 +223,8 @@ class SimulationResult:
         return compute_metrics(self)
 
     def plot(self, kind: str = "trajectories", **kw: Any) -> Any:
-        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4) or ``"errors"`` (Fig. 5).
+        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4), ``"errors"`` (Fig. 5) or
+        ``"acceleration"`` (``|dV|/dt`` against ``max_accel``).
 
         Returns the matplotlib ``Figure``; ``kw`` goes to the :mod:`orcaform.viz` function.
         """
@@ -225,17 +234,25 @@ class SimulationResult:
             return viz.plot_trajectories(self, **kw)
         if kind == "errors":
             return viz.plot_errors(self, **kw)
-        raise InputError(f"kind = {kind!r}: expected 'trajectories' or 'errors'")
+        if kind == "acceleration":
+            return viz.plot_acceleration(self, **kw)
+        raise InputError(
+            f"kind = {kind!r}: expected 'trajectories', 'errors' or 'acceleration'")
 
 
 # --------------------------------------------------------------------------- simulation
 
 
 def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
-    """A function ``(P, V, v_pref) -> v_new`` running ORCA with the scenario's parameters."""
+    """A function ``(P, V, v_pref) -> v_new`` running the scenario's avoidance method (ORCA,
+    or AVO followed by its velocity relaxation) with the scenario's parameters."""
     from .orca import api
 
     a = scenario.agents
+    if scenario.avoidance_method == "avo":
+        from .second_order import avo_stepper
+
+        return avo_stepper(scenario)
     # Parameters are validated once here; each step only checks the state arrays.
     return api.VelocitySolver(
         np.asarray(a.positions).shape[0],
@@ -295,8 +312,10 @@ class Simulation:
         if not isinstance(scenario, Scenario):
             scenario = load_scenario(scenario)
         if collision_avoidance is not None and collision_avoidance != scenario.collision_avoidance:
+            from .scenario import avoidance_overrides
+
             scenario = scenario.with_overrides(
-                {"collision_avoidance.enabled": bool(collision_avoidance)}
+                avoidance_overrides(scenario, bool(collision_avoidance))
             )
         self.scenario = scenario
 
@@ -326,7 +345,10 @@ class Simulation:
         if sc.is_formation:
             from .formation import ConsensusController
 
+            from .second_order import offset_plan
+
             controller = ConsensusController(sc.topology(), sc.k1, sc.k2)
+            plan = offset_plan(sc)
             lp_all, lv_all, la_all = (
                 np.asarray(x, dtype=np.float64)
                 for x in sc.leader_trajectory().state(times_all)
@@ -346,13 +368,25 @@ class Simulation:
             pref_speed = a.pref_speed if a.pref_speed is not None else a.max_speed
             change_times = np.zeros(0)
 
+        max_accel = a.max_accel
+        saturated = np.zeros(n_steps + 1, dtype=np.int64) if max_accel is not None else None
+
         def preferred(k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
             if sc.is_formation:
-                h = phase_offsets[phase_of_step[k]]
-                u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
-                vp = v + np.asarray(u, dtype=np.float64) * dt
+                h, hd, hdd = plan.at(phase_of_step[k], times_all[k])
+                if hd is None:
+                    u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
+                else:
+                    # Feed-forward of the blend: e_V = V - V_L - Hdot, u += Hddot.
+                    u = controller.acceleration(p, v - hd, h, lp_all[k], lv_all[k],
+                                                la_all[k]) + hdd
+                u = np.asarray(u, dtype=np.float64)
+                if max_accel is not None:
+                    saturated[k] = saturate(u, max_accel, u)
+                vp = v + u * dt
             else:
-                vp = goal_velocities(p, a.goals, pref_speed, dt)
+                vp = (goal_velocities(p, a.goals, pref_speed, dt) if a.goal_rule == "arrive"
+                      else circle_goal_velocities(p, a.goals, pref_speed))
             if a.pref_noise > 0.0:
                 # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
                 draw = rng.random((n, 2))
@@ -389,6 +423,9 @@ class Simulation:
             bar.close()
 
         offsets = np.stack(phase_offsets)[phase_of_step[rec]]
+        if sc.is_formation:
+            for r, k in enumerate(rec):
+                offsets[r] = plan.at(phase_of_step[k], times_all[k])[0]
         return SimulationResult(
             scenario=sc,
             time=times_all[rec],
@@ -403,6 +440,8 @@ class Simulation:
             collision_avoidance=sc.collision_avoidance,
             change_times=change_times,
             wall_time=_time.perf_counter() - t_start,
+            saturated=saturated[:n_steps] if saturated is not None else None,
+            avoidance_method=sc.avoidance_method,
         )
 
 

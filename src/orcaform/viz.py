@@ -189,7 +189,7 @@ def plot_trajectories(
     ax.grid(True, lw=0.4, alpha=0.6)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
+    ca = _avoidance_label(result)
     ax.set_title(title or f"{sc.name}: trajectories ({ca})")
     if legend_ax is not None:
         handles, labels = ax.get_legend_handles_labels()
@@ -290,7 +290,7 @@ def plot_errors(
         axes[0].legend(loc="upper right", fontsize=8, ncols=2 if n <= 6 else 1)
     if n >= 2:
         ax_c.legend(loc="upper right", fontsize=8)
-    ca = "ORCA on" if result.collision_avoidance else "collision avoidance off"
+    ca = _avoidance_label(result)
     kind = "formation error" if result.scenario.is_formation else "distance to goal"
     fig.suptitle(title or f"{result.scenario.name}: {kind} ({ca})")
     return fig
@@ -386,3 +386,61 @@ def animate(
     with atomic_path(dest, suffix=suffix) as tmp:
         anim.save(tmp, writer=writer, dpi=dpi)
     return dest
+
+
+def _avoidance_label(result: SimulationResult) -> str:
+    method = getattr(result, "avoidance_method", "orca" if result.collision_avoidance else "none")
+    return {"orca": "ORCA on", "avo": "AVO on"}.get(method, "collision avoidance off")
+
+
+def plot_acceleration(
+    result: SimulationResult,
+    *,
+    title: str | None = None,
+    figsize: tuple[float, float] = (9.0, 5.5),
+) -> Figure:
+    """Acceleration of every agent over time, ``|V_{k+1} - V_k| / dt`` between recorded rows
+    (m/s²), with the scenario's ``max_accel`` and the formation changes (their transition
+    windows shaded).  A second panel shows in which steps the formation input was clipped
+    to ``max_accel`` (number of agents).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = _new_figure(figsize)
+    axes = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
+    t = result.time
+    n = result.n_agents
+    colors = _colors(n)
+    many = n > _MANY
+    if t.size > 1:
+        acc = np.hypot(*np.moveaxis(np.diff(result.velocities, axis=0), -1, 0))
+        acc = acc / np.diff(t)[:, None]
+        for i in range(n):
+            axes[0].plot(t[1:], acc[:, i], color=colors[i], lw=0.6 if many else 1.2,
+                         label=None if many else f"agent {i + 1}")
+    a = result.scenario.agents
+    if a.max_accel is not None:
+        axes[0].axhline(float(np.max(a.max_accel)), color="k", ls="--", lw=1.0,
+                        label="max_accel")
+    axes[0].set_ylabel("|dV|/dt (m/s²)")
+    axes[0].set_title("acceleration", fontsize=10, loc="left")
+    sat = getattr(result, "saturated", None)
+    if sat is not None:
+        axes[1].plot(np.arange(sat.size) * result.dt, sat, color="tab:orange", lw=1.0)
+    axes[1].set_ylabel("agents")
+    axes[1].set_xlabel("time (s)")
+    axes[1].set_title("formation input clipped to max_accel", fontsize=10, loc="left")
+    f = result.scenario.formation
+    transitions = f.transitions if f is not None and f.transitions else ()
+    for ax in axes:
+        for j, tc in enumerate(result.change_times):
+            ax.axvline(tc, color="0.3", ls="--", lw=1.0,
+                       label="formation change" if j == 0 and ax is axes[0] else None)
+            if j < len(transitions) and transitions[j] > 0:
+                ax.axvspan(tc, tc + transitions[j], color="0.85", zorder=0)
+        ax.grid(True, lw=0.4, alpha=0.6)
+    axes[0].legend(loc="upper right", fontsize=8, ncols=2 if n <= 6 else 1)
+    fig.suptitle(title or f"{result.scenario.name}: acceleration ({_avoidance_label(result)})")
+    return fig
