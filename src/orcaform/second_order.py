@@ -17,13 +17,14 @@ them; :mod:`orcaform.simulation` only composes them.
 The integration with ``max_accel`` (docs/avo.md, "The hybrid loop with bounded
 acceleration"): with ``accel_interval <= dt`` the agent takes AVO's new velocity at once
 (AVO2's own update, ``V <- v_new``); AVO keeps ``|v_new - V| <= max_accel * accel_interval <=
-max_accel * dt``.  (In formation scenarios, where the preferred velocity ``V + u dt`` stands for
-an acceleration ``u``, AVO is asked for ``V + u dt / (1 - exp(-dt/delta))`` instead, so that
-the relaxed step is ``u dt`` when nothing is in the way.)  With ``accel_interval = delta > dt`` AVO plans with the relaxation
+max_accel * dt``.  With ``accel_interval = delta > dt`` AVO plans with the relaxation
 ``v(t) = v_new + (V - v_new) exp(-t / delta)``, and the loop follows that model over the step:
 ``V <- v_new + (V - v_new) exp(-dt / delta)``, so ``|dV| = (1 - exp(-dt/delta)) |v_new - V| <=
 (1 - exp(-dt/delta)) max_accel delta < max_accel dt`` (because ``1 - exp(-x) < x``).  The
-position then advances with the new velocity, ``P <- P + V dt``, as in every other mode.
+position then advances with the new velocity, ``P <- P + V dt``, as in every other mode.  In
+formation scenarios, where the preferred velocity ``V + u dt`` stands for an acceleration
+``u``, AVO is then asked for ``V + u dt / (1 - exp(-dt/delta))``, so that the relaxed step is
+``u dt`` when nothing is in the way.
 """
 
 from __future__ import annotations

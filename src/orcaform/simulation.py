@@ -344,7 +344,6 @@ class Simulation:
 
         if sc.is_formation:
             from .formation import ConsensusController
-
             from .second_order import offset_plan
 
             controller = ConsensusController(sc.topology(), sc.k1, sc.k2)
