@@ -56,25 +56,25 @@ SMOOTHSTEP_PEAK_D2 = 10.0 / math.sqrt(3.0)
 
 @njit(**KERNEL_FLAGS)
 def saturate(u, max_accel, out):
-    """Clip each row of ``u`` (n, 2) to length ``max_accel[i]`` (n,), keeping its direction.
+    """Clip each row of ``u`` (n, d) to length ``max_accel[i]`` (n,), keeping its direction.
 
     Writes into ``out`` (may be ``u`` itself) and returns the number of rows clipped.  Rows
     within the limit are copied bit for bit.
     """
     count = 0
+    d = u.shape[1]
     for i in range(u.shape[0]):
-        ux = u[i, 0]
-        uy = u[i, 1]
-        norm = math.sqrt(ux * ux + uy * uy)
+        sq = 0.0
+        for j in range(d):
+            sq += u[i, j] * u[i, j]
+        norm = math.sqrt(sq)
         a = max_accel[i]
+        k = 1.0
         if norm > a:
             k = a / norm
-            out[i, 0] = ux * k
-            out[i, 1] = uy * k
             count += 1
-        else:
-            out[i, 0] = ux
-            out[i, 1] = uy
+        for j in range(d):
+            out[i, j] = u[i, j] * k if norm > a else u[i, j]
     return count
 
 
@@ -207,7 +207,7 @@ def circle_goal_velocities(positions: np.ndarray, goals: np.ndarray,
     """RVO2's and AVO2's Circle.cc rule: ``g = goal - position``; ``g / |g| * pref_speed``
     when ``|g|² > 1``, else ``g * pref_speed`` (``agents.goal_rule = "circle"``)."""
     g = goals - positions
-    far = g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1] > 1.0
+    far = np.sum(g * g, axis=1) > 1.0
     out = g.copy()
     out[far] = g[far] * (1.0 / np.sqrt(np.sum(g[far] ** 2, axis=1)))[:, None]
     return out * pref_speed[:, None]
