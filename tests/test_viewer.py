@@ -53,7 +53,9 @@ def synthetic_run_3d(folder: Path, T: int = 61, n: int = 3) -> Path:
                "deadlock": False, "deadlock_episodes": []}  # fmt: skip
     (folder / "metrics.json").write_text(json.dumps(metrics))
     scenario = {"name": "helix-3d", "description": "three agents on helices", "dt": 0.05,
-                "graph": {"edges": [[1, 2], [2, 3]], "leader": [1]}}  # fmt: skip
+                "graph": {"edges": [[1, 2], [2, 3]], "leader": [1]},
+                "obstacles": [{"center": [1.0, -3.0, -1.5], "radius": 0.5},
+                              {"min": [4.0, 2.0, -2.0], "max": [5.0, 3.0, -1.0]}]}  # fmt: skip
     (folder / "scenario.json").write_text(json.dumps(scenario))
     return folder
 
@@ -167,6 +169,10 @@ def test_three_d_layout(tmp_path: Path):
     run = load_run(synthetic_run_3d(tmp_path))
     d = viewer_payload(run.arrays, run.metrics, run.scenario)
     assert d["dim"] == 3 and d["n"] == 3
+    assert d["geometry"]["solids"] == [
+        {"kind": "sphere", "center": [1.0, -3.0, -1.5], "radius": 0.5},
+        {"kind": "box", "min": [4.0, 2.0, -2.0], "max": [5.0, 3.0, -1.0]},
+    ]
     np.testing.assert_array_equal(f32(d["positions"]).reshape(61, 3, 3),
                                   run.arrays["positions"].astype("<f4"))  # fmt: skip
     # clearance in 3-D: distance of the centres (all three coordinates) minus the radii
@@ -174,6 +180,13 @@ def test_three_d_layout(tmp_path: Path):
     ref = min(np.linalg.norm(p[:, i] - p[:, j], axis=-1).min() for i, j in ((0, 1), (0, 2),
                                                                             (1, 2))) - 0.5
     assert f32(d["clearance"]).min() == pytest.approx(ref, rel=1e-6)
+    closest = next(e for e in d["events"] if e["kind"] == "closest")
+    k = closest["row"]
+    pairs = [(np.linalg.norm(p[k, i] - p[k, j]), [i, j]) for i, j in ((0, 1), (0, 2), (1, 2))]
+    assert closest["agents"] == min(pairs)[1]
+    # metrics a JSON file cannot hold (inf, NaN) become null rather than an error
+    html = viewer_html(run.arrays, dict(run.metrics, peak_speed=float("inf")), run.scenario)
+    assert payload_of(html)["metrics"]["peak_speed"] is None
 
 
 def test_bad_positions_shape_is_one_clear_error(tmp_path: Path):

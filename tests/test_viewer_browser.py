@@ -36,6 +36,7 @@ LAUNCH_ARGS = [
     "--no-first-run",
 ]
 VIEWPORT = {"width": 1400, "height": 900}
+OBSTACLE_RGB = [0xB0, 0xBE, 0xC5]  # viewer.js fills obstacles with #b0bec5
 
 
 def chromium_path() -> str:
@@ -133,7 +134,8 @@ def paper(request, tmp_path_factory, browser):
     out = _run_dir(tmp_path_factory, request.param)
     metrics = json.loads((out / "metrics.json").read_text())
     with np.load(out / "trajectory.npz") as z:
-        traj = {k: z[k] for k in ("time", "positions", "radius")}
+        traj = {k: z[k] for k in ("time", "positions", "velocities", "leader_position",
+                                  "offsets", "radius")}  # fmt: skip
     page = Page(browser, out / "viewer.html")
     yield out, metrics, traj, page
     page.close()
@@ -176,6 +178,17 @@ def test_play_advances_and_pause_stops(paper):
     page.page.wait_for_timeout(300)
     assert page.js("() => window.orcaformViewer.time()") == t1  # paused: time stays
     assert float(page.label().split()[2]) == pytest.approx(t1, abs=1e-6)
+    # the speed menu sets simulated seconds per second
+    page.page.select_option("#speed", "10")
+    page.set_slider("20")
+    page.page.click("#play")
+    a = page.js("() => [performance.now(), window.orcaformViewer.time()]")
+    page.page.wait_for_timeout(1500)
+    b = page.js("() => [performance.now(), window.orcaformViewer.time()]")
+    page.page.click("#play")
+    rate = (b[1] - a[1]) / ((b[0] - a[0]) / 1000)
+    # 30 %: the time shown moves in whole rows and frames, each up to ~0.1 s on a busy machine
+    assert rate == pytest.approx(10, rel=0.3)
     assert page.errors == []
 
 
@@ -235,7 +248,7 @@ def test_closest_approach_is_drawn_at_the_right_distance(paper):
 
 
 def test_chart_click_jumps_and_hover_names_the_agent(paper):
-    _, _, _, page = paper
+    _, _, traj, page = paper
     page.js("() => window.orcaformViewer.fit()")
     box = page.page.locator("#chart").bounding_box()
     left, right = 58, box["width"] - 12  # the chart's plot area (Chart.resize)
@@ -251,7 +264,36 @@ def test_chart_click_jumps_and_hover_names_the_agent(paper):
     tip.wait_for(state="visible")
     text = tip.inner_text()
     assert text.startswith("agent 1") and "speed" in text and "error" in text
+    # the numbers are the trajectory's at the current row (3 decimals shown)
+    k = int(np.argmin(np.abs(traj["time"] - page.js("() => window.orcaformViewer.time()"))))
+    speed = float(np.hypot(*traj["velocities"][k, 0]))
+    err = traj["positions"][k, 0] - traj["leader_position"][k] - traj["offsets"][k, 0]
+    shown = [float(w) for w in text.split() if w.replace(".", "").isdigit()]
+    assert shown == [1.0, pytest.approx(speed, abs=6e-4), pytest.approx(np.hypot(*err), abs=6e-4)]
     assert page.errors == []
+
+
+def test_wheel_zooms_about_the_cursor_and_drag_pans(paper):
+    _, _, _, page = paper
+    page.set_slider("50")
+    page.js("() => window.orcaformViewer.focus([1, 2, 3, 4], 0.5)")
+    A = page.js("() => window.orcaformViewer.agentOnScreen(1)")
+    cursor = np.array([round(A["x"]) + 30, round(A["y"]) - 20])  # mouse events: whole px
+    page.page.mouse.move(float(cursor[0]), float(cursor[1]))
+    page.page.mouse.wheel(0, -300)  # zoom in
+    page.wait_until("s => window.orcaformViewer.agentOnScreen(1).scale > s * 1.2", A["scale"])
+    B = page.js("() => window.orcaformViewer.agentOnScreen(1)")
+    # zoom about the cursor: the point under it stays, agent 1 moves away from it by the zoom
+    zoom = B["scale"] / A["scale"]
+    expected = cursor + zoom * (np.array([A["x"], A["y"]]) - cursor)
+    np.testing.assert_allclose([B["x"], B["y"]], expected, atol=1e-6)
+    page.page.mouse.down()
+    page.page.mouse.move(float(cursor[0]) + 40, float(cursor[1]) - 25, steps=4)
+    page.page.mouse.up()
+    C = page.js("() => window.orcaformViewer.agentOnScreen(1)")
+    assert (C["x"] - B["x"], C["y"] - B["y"]) == (pytest.approx(40, abs=0.5),
+                                                  pytest.approx(-25, abs=0.5))  # fmt: skip
+    assert C["scale"] == B["scale"] and page.errors == []
 
 
 def test_toggles_change_the_drawing(paper):
@@ -285,8 +327,19 @@ def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
         page.page.click("#events button.closest")
         assert page.js("() => window.orcaformViewer.time()") == pytest.approx(
             m["min_clearance_time"], abs=1e-9)  # fmt: skip
-        assert page.page.locator("#events button.collision").count() > 0
-        assert page.page.locator("#events button.deadlock").count() > 0
+        # collisions and deadlock episodes are listed; a click jumps to the exact start
+        for kind, starts in (
+            ("collision", None),
+            ("deadlock", [e["start"] for e in m["deadlock_episodes"]]),
+        ):
+            buttons = page.page.locator(f"#events button.{kind}")
+            assert buttons.count() > 0
+            buttons.nth(0).click()
+            t = page.js("() => window.orcaformViewer.time()")
+            if starts is None:
+                assert t == pytest.approx(m["first_collision_time"], abs=1e-9)
+            else:
+                assert t == pytest.approx(min(starts), abs=1e-9)
         assert page.errors == [] and page.blocked == []
     finally:
         page.close()
@@ -312,6 +365,12 @@ def test_three_d_run_gets_a_top_and_a_side_view(tmp_path, browser):
             drawn = math.hypot(A["x"] - B["x"], A["y"] - B["y"]) / A["scale"]
             true = math.hypot(p[0, ax0] - p[1, ax0], p[0, ax1] - p[1, ax1])
             assert drawn == pytest.approx(true, abs=1e-4)
+        # the sphere and the box, projected into both views
+        img = page.screenshot()
+        for view in (0, 1):
+            for point in ([1.0, -3.0, -1.5], [4.5, 2.5, -1.5]):
+                q = page.js("([p, v]) => window.orcaformViewer.worldOnScreen(p, v)", [point, view])
+                assert list(img[int(round(q["y"])), int(round(q["x"]))]) == OBSTACLE_RGB
         assert page.errors == [] and page.blocked == []
     finally:
         page.close()

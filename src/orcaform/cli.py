@@ -63,7 +63,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="simulate a scenario and write its outputs",
                        description="Simulate a scenario; write trajectory.npz, metrics.json, "
-                       "trajectories.png and errors.png (and an animation with --animate).")
+                       "trajectories.png and errors.png (and an animation with --animate, the "
+                       "interactive viewer.html with --html).")
     r.add_argument("scenario", metavar="SCENARIO", help="built-in name (orcaform list) or a "
                    ".toml file")  # fmt: skip
     r.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME)")

@@ -172,7 +172,8 @@ def _row_at(time: np.ndarray, t: float) -> int:
 
 
 def _scenario_geometry(sc: Mapping[str, Any], n: int) -> dict[str, Any]:
-    """Graph edges (0-based), the followers that hear the leader and the obstacles."""
+    """Graph edges (0-based), the followers that hear the leader and the obstacles: 2-D
+    polygons (``vertices``), 3-D spheres (``center``, ``radius``) and boxes (``min``, ``max``)."""
     g = sc.get("graph") or {}
     edges = [
         [int(i) - 1, int(j) - 1]
@@ -180,16 +181,24 @@ def _scenario_geometry(sc: Mapping[str, Any], n: int) -> dict[str, Any]:
         if 1 <= int(i) <= n and 1 <= int(j) <= n
     ]
     leader_links = [int(i) - 1 for i in (g.get("leader") or []) if 1 <= int(i) <= n]
-    obstacles = [
-        [[float(c) for c in v] for v in ob.get("vertices", [])]
-        for ob in (sc.get("obstacles") or [])
-        if isinstance(ob, Mapping)
-    ]
+    obstacles, solids = [], []
+    for ob in sc.get("obstacles") or []:
+        if not isinstance(ob, Mapping):
+            continue
+        if "vertices" in ob:  # 2-D polygon (2 vertices: a segment)
+            obstacles.append([[float(c) for c in v] for v in ob["vertices"]])
+        elif "center" in ob and "radius" in ob:  # 3-D sphere
+            solids.append({"kind": "sphere", "center": [float(c) for c in ob["center"]],
+                           "radius": float(ob["radius"])})  # fmt: skip
+        elif "min" in ob and "max" in ob:  # 3-D axis-aligned box
+            solids.append({"kind": "box", "min": [float(c) for c in ob["min"]],
+                           "max": [float(c) for c in ob["max"]]})  # fmt: skip
     return {
         "edges": edges,
         "directed": bool(g.get("directed", False)),
         "leader_links": leader_links,
         "obstacles": obstacles,
+        "solids": solids,
     }
 
 
@@ -271,10 +280,12 @@ def viewer_payload(
     events: list[dict[str, Any]] = []
     if n >= 2 and np.isfinite(clear).any():
         k = int(np.argmin(clear))
-        pair = metrics.get("min_clearance_pair")
+        # the pair at that row (the first in i < j order, as metrics.pair_clearance picks it)
+        gap = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=-1) - radius[:, None] - radius
+        gap[np.tril_indices(n)] = np.inf
+        i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
         events.append({"kind": "closest", "row": k, "t": float(time[k]),
-                       "agents": [int(a) - 1 for a in pair] if pair else [],
-                       "value": float(clear[k])})  # fmt: skip
+                       "agents": [int(i), int(j)], "value": float(clear[k])})  # fmt: skip
     coll_runs = _runs(overlaps > 0)
     for a, b in coll_runs[:_MAX_MARKS]:
         worst = float(clear[a : b + 1].min())
@@ -299,7 +310,7 @@ def viewer_payload(
         "collision_avoidance": bool(metrics.get("collision_avoidance", True)),
         "dt": float(np.asarray(arrays.get("dt", scenario.get("dt", 0.0)))),
         "radius": radius.tolist(),
-        "metrics": {k: v for k, v in metrics.items() if k not in ("path_length",)},
+        "metrics": _clean_nan({k: v for k, v in metrics.items() if k != "path_length"}),
         "params": _params(scenario),
         "geometry": _scenario_geometry(scenario, n),
         "n_collision_runs": len(coll_runs), "n_deadlock_episodes": len(episodes),
@@ -420,12 +431,13 @@ def write_viewer(
         Size limit of the file (default :data:`MAX_BYTES`); longer runs are decimated in time.
     """
     run = load_run(run_dir)
-    html = viewer_html(run.arrays, _clean_nan(run.metrics), run.scenario, max_bytes=max_bytes)
+    html = viewer_html(run.arrays, run.metrics, run.scenario, max_bytes=max_bytes)
     return atomic_write_text(Path(out) if out is not None else Path(run_dir) / "viewer.html",
                              html)  # fmt: skip
 
 
 def _clean_nan(x: Any) -> Any:
+    """``x`` with non-finite floats as None (JSON has no inf or NaN)."""
     if isinstance(x, dict):
         return {k: _clean_nan(v) for k, v in x.items()}
     if isinstance(x, list):

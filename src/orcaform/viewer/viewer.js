@@ -65,6 +65,13 @@
         for (let a = 0; a < 2; a++) { lo[a] = Math.min(lo[a], p[a]); hi[a] = Math.max(hi[a], p[a]); }
       }
     }
+    for (const so of this.geometry.solids || []) {
+      for (let a = 0; a < Math.min(d, so.kind === "sphere" ? so.center.length : so.min.length); a++) {
+        const l = so.kind === "sphere" ? so.center[a] - so.radius : so.min[a];
+        const h = so.kind === "sphere" ? so.center[a] + so.radius : so.max[a];
+        lo[a] = Math.min(lo[a], l); hi[a] = Math.max(hi[a], h);
+      }
+    }
     this.lo = lo; this.hi = hi;
   }
   Run.prototype.t = function (k) { return this.time[k]; };
@@ -240,6 +247,19 @@
           ctx.strokeStyle = "#546e7a"; ctx.lineWidth = 1.5; ctx.stroke();
         } else { ctx.strokeStyle = "#455a64"; ctx.lineWidth = 3; ctx.stroke(); }
       }
+    }
+    // 3-D obstacles, projected on this view's axes: spheres as discs, boxes as rectangles
+    for (const so of run.geometry.solids || []) {
+      ctx.fillStyle = "#b0bec5"; ctx.strokeStyle = "#546e7a"; ctx.lineWidth = 1.5;
+      ctx.beginPath();
+      if (so.kind === "sphere") {
+        const [x, y] = this.toScreen(so.center[a], so.center[b]);
+        ctx.arc(x, y, so.radius * this.scale, 0, 2 * Math.PI);
+      } else {
+        const [x0, y0] = this.toScreen(so.min[a], so.max[b]), [x1, y1] = this.toScreen(so.max[a], so.min[b]);
+        ctx.rect(x0, y0, x1 - x0, y1 - y0);
+      }
+      ctx.fill(); ctx.stroke();
     }
     // trails: the last trailSeconds of each path, at most ~400 points each
     if (show.trails) {
@@ -717,6 +737,11 @@
     focus: (ids, span) => { for (const v of views) v.focus(ids.map((i) => i - 1), state.row, span); drawNow(); },
     fit: () => { for (const v of views) v.fit(); drawNow(); },
     position: (id) => Array.from({ length: run.dim }, (_, a) => run.pos(state.row, id - 1, a)),
+    worldOnScreen: (point, viewIndex) => {
+      const v = views[viewIndex || 0], r = v.canvas.getBoundingClientRect();
+      const [x, y] = v.toScreen(point[v.axes[0]], point[v.axes[1]]);
+      return { x: r.left + x, y: r.top + y };
+    },
     agentOnScreen: (id, viewIndex) => {
       const v = views[viewIndex || 0], i = id - 1, r = v.canvas.getBoundingClientRect();
       const [x, y] = v.toScreen(run.pos(state.row, i, v.axes[0]), run.pos(state.row, i, v.axes[1]));
