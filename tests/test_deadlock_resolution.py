@@ -112,7 +112,8 @@ def test_detour_velocity_matches_the_formula(ex, ey, angle, sx, sy, speed, rate)
     # relative to the slot the speed is min(speed, rate d, d / dt) and the turn is `angle`
     rel = vp[0] - [sx, sy]
     d = math.hypot(ex, ey)
-    assert math.isclose(math.hypot(*rel), min(speed, rate * d, d / 0.1), rel_tol=1e-12)
+    # (subtracting V_slot cancels digits: absolute, a few ulps of the 12 m/s largest term)
+    assert abs(math.hypot(*rel) - min(speed, rate * d, d / 0.1)) < 1e-13
 
 
 def test_escalation_sequence_of_one_agent_that_never_gets_closer():

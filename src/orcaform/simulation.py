@@ -33,6 +33,7 @@ import numpy as np
 from .errors import InputError
 from .io import atomic_save_npz
 from .scenario import Scenario, load_scenario
+from .second_order import circle_goal_velocities, saturate
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -138,6 +139,11 @@ class SimulationResult:
     deadlock_log : dict or None
         What the jam resolver did (:meth:`orcaform.deadlock.JamResolver.summary`); ``None``
         when it was off.
+    saturated : ndarray, shape (n_steps,), int64, or None
+        With ``agents.max_accel``: how many agents' formation input ``u`` was clipped to
+        ``max_accel`` in each step (None without a limit).
+    avoidance_method : str
+        ``"orca"``, ``"avo"`` or ``"none"``.
     """
 
     scenario: Scenario
@@ -154,6 +160,8 @@ class SimulationResult:
     change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wall_time: float = 0.0
     deadlock_log: dict[str, Any] | None = None
+    saturated: np.ndarray | None = None
+    avoidance_method: str = "orca"
 
     @property
     def n_agents(self) -> int:
@@ -231,7 +239,8 @@ class SimulationResult:
         return compute_metrics(self)
 
     def plot(self, kind: str = "trajectories", **kw: Any) -> Any:
-        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4) or ``"errors"`` (Fig. 5).
+        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4), ``"errors"`` (Fig. 5) or
+        ``"acceleration"`` (``|dV|/dt`` against ``max_accel``).
 
         Returns the matplotlib ``Figure``; ``kw`` goes to the :mod:`orcaform.viz` function.
         """
@@ -241,19 +250,27 @@ class SimulationResult:
             return viz.plot_trajectories(self, **kw)
         if kind == "errors":
             return viz.plot_errors(self, **kw)
-        raise InputError(f"kind = {kind!r}: expected 'trajectories' or 'errors'")
+        if kind == "acceleration":
+            return viz.plot_acceleration(self, **kw)
+        raise InputError(
+            f"kind = {kind!r}: expected 'trajectories', 'errors' or 'acceleration'")
 
 
 # --------------------------------------------------------------------------- simulation
 
 
 def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
-    """A function ``(P, V, v_pref) -> v_new`` running ORCA with the scenario's parameters."""
+    """A function ``(P, V, v_pref) -> v_new`` running the scenario's avoidance method (ORCA,
+    or AVO followed by its velocity relaxation) with the scenario's parameters."""
     if scenario.dim == 3:
         return _orca3d_stepper(scenario)
     from .orca import api
 
     a = scenario.agents
+    if scenario.avoidance_method == "avo":
+        from .second_order import avo_stepper
+
+        return avo_stepper(scenario)
     # Parameters are validated once here; each step only checks the state arrays.
     return api.VelocitySolver(
         np.asarray(a.positions).shape[0],
@@ -307,6 +324,18 @@ def orca3d_obstacles(solids: tuple[Any, ...]) -> Any:
 
 
 _ZERO2 = np.zeros(2)
+
+
+def _assign_slots(plan: Any, phase: int, relative_positions: np.ndarray) -> Any:
+    """``plan`` with the offsets of ``phase`` re-assigned to the followers optimally
+    (``[formation] assignment = "optimal"``, :func:`orcaform.formation.optimal_assignment`)."""
+    import dataclasses
+
+    from .formation import optimal_assignment
+
+    offsets = list(plan.offsets)
+    offsets[phase] = optimal_assignment(relative_positions, offsets[phase])
+    return dataclasses.replace(plan, offsets=tuple(offsets))
 
 
 def _jam_resolver(scenario: Scenario) -> Any:
@@ -363,8 +392,10 @@ class Simulation:
         if not isinstance(scenario, Scenario):
             scenario = load_scenario(scenario)
         if collision_avoidance is not None and collision_avoidance != scenario.collision_avoidance:
+            from .scenario import avoidance_overrides
+
             scenario = scenario.with_overrides(
-                {"collision_avoidance.enabled": bool(collision_avoidance)}
+                avoidance_overrides(scenario, bool(collision_avoidance))
             )
         self.scenario = scenario
 
@@ -394,8 +425,10 @@ class Simulation:
 
         if sc.is_formation:
             from .formation import ConsensusController
+            from .second_order import offset_plan
 
             controller = ConsensusController(sc.topology(), sc.k1, sc.k2)
+            plan = offset_plan(sc)
             lp_all, lv_all, la_all = (
                 np.asarray(x, dtype=np.float64)
                 for x in sc.leader_trajectory().state(times_all)
@@ -415,26 +448,35 @@ class Simulation:
             pref_speed = a.pref_speed if a.pref_speed is not None else a.max_speed
             change_times = np.zeros(0)
 
+        max_accel = a.max_accel
+        saturated = np.zeros(n_steps + 1, dtype=np.int64) if max_accel is not None else None
         jam = _jam_resolver(sc)  # None unless [collision_avoidance] deadlock = "resolve"
 
         def preferred(k: int, p: np.ndarray, v: np.ndarray, final: bool = False) -> np.ndarray:
+            nonlocal plan
             if sc.is_formation:
                 ph = phase_of_step[k]
                 new_phase = k > 0 and ph != phase_of_step[k - 1]
                 if new_phase and sc.formation.assignment == "optimal" and not final:
-                    from .formation import optimal_assignment
-
-                    phase_offsets[ph] = optimal_assignment(p - lp_all[k], phase_offsets[ph])
-                h = phase_offsets[ph]
-                u = np.asarray(controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k]),
-                               dtype=np.float64)  # fmt: skip
+                    plan = _assign_slots(plan, ph, p - lp_all[k])
+                h, hd, hdd = plan.at(ph, times_all[k])
+                if hd is None:
+                    u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
+                else:
+                    # Feed-forward of the blend: e_V = V - V_L - Hdot, u += Hddot.
+                    u = controller.acceleration(p, v - hd, h, lp_all[k], lv_all[k],
+                                                la_all[k]) + hdd
+                u = np.asarray(u, dtype=np.float64)
+                if max_accel is not None:
+                    saturated[k] = saturate(u, max_accel, u)
                 vp = v + u * dt
                 if jam is not None and not final:
                     err = p - lp_all[k] - h
                     if jam.update(k, err, reset=new_phase).any():
                         jam.steer(vp, err, lv_all[k], a.max_speed, 1.0 / jam.params.hold, dt)
             else:
-                vp = goal_velocities(p, a.goals, pref_speed, dt)
+                vp = (goal_velocities(p, a.goals, pref_speed, dt) if a.goal_rule == "arrive"
+                      else circle_goal_velocities(p, a.goals, pref_speed))
                 if jam is not None and not final:
                     err = p - a.goals
                     if jam.update(k, err).any():
@@ -485,6 +527,9 @@ class Simulation:
             bar.close()
 
         offsets = np.stack(phase_offsets)[phase_of_step[rec]]
+        if sc.is_formation:
+            for r, k in enumerate(rec):
+                offsets[r] = plan.at(phase_of_step[k], times_all[k])[0]
         return SimulationResult(
             scenario=sc,
             time=times_all[rec],
@@ -499,6 +544,8 @@ class Simulation:
             collision_avoidance=sc.collision_avoidance,
             change_times=change_times,
             wall_time=_time.perf_counter() - t_start,
+            saturated=saturated[:n_steps] if saturated is not None else None,
+            avoidance_method=sc.avoidance_method,
             deadlock_log=None if jam is None else jam.summary(dt),
         )
 
