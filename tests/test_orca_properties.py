@@ -107,7 +107,11 @@ def test_feasible_result_satisfies_every_half_plane(scene):
     obstacles = Obstacles(POLYGON_SETS[poly_key]) if POLYGON_SETS[poly_key] else None
     got = compute_velocities(pos, vel, pref, time_step=0.25, obstacles=obstacles, **params)
     speed = np.hypot(got[:, 0], got[:, 1])
-    assert np.all(speed <= params["max_speed"] * (1.0 + 1e-12) + 1e-12)
+    # LP1 puts the answer at line.point + t * direction with t from the square root of a
+    # discriminant; near tangency to the speed circle that root turns a rounding of
+    # eps * r^2 into up to sqrt(eps) * r ~ 1.5e-8 r.  Observed: 2.2e-12 relative (seed 37,
+    # 37 dense heterogeneous agents), the same in the naive port, so it is RVO2's arithmetic.
+    assert np.all(speed <= params["max_speed"] * (1.0 + 2e-8) + 1e-12)
     for i in range(n):
         lines, _ = naive_orca_lines(i, pos, vel, params["radius"], params["max_speed"],
                                     params["neighbor_dist"], params["max_neighbors"],
@@ -262,6 +266,44 @@ def test_choose_cell_size_shrinks_in_dense_crowds():
     # Sparse (lists will not fill): larger cells, fewer of them to visit.
     assert choose_cell_size(sparse, np.full(200, 15.0), np.full(200, 10, dtype=np.int64)) == 30.0
     assert choose_cell_size(pos, np.zeros(20000), np.full(20000, 10, dtype=np.int64)) == 0.0
+
+
+def _jittered_lattice(n, seed=0):
+    # The dense crossing crowd of benchmarks/bench_orca.py: spacing 2, jitter +-0.5.
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n)))
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+    pos = (g - g.mean(axis=0)) * 2.0
+    return pos + rng.uniform(-0.5, 0.5, pos.shape)
+
+
+@pytest.mark.parametrize("n", [100_000, 1_000_000])
+def test_cell_occupancy_estimate_is_unbiased_on_a_lattice(n):
+    # The estimate from about 32 768 sampled agents must match the exact mean occupancy.
+    # Regression: sampling every n // 32768-th id on the 1M lattice (rows of 1000 ids) gave
+    # 8.8 instead of 7.2 agents per cell, the cell shrank to a sixth and a call was 8x slower.
+    from orcaform.orca.neighbors import _bucket_count, _occupancy
+
+    pos = _jittered_lattice(n)
+    x0, y0 = pos.min(axis=0)
+    size = _bucket_count(2 * n + 2)
+    exact = _occupancy(pos, 1, x0, y0, 1 / 5.0, np.empty(size, np.int64), np.empty(size, np.int64))
+    stride = n // 32768
+    est = _occupancy(pos, stride, x0, y0, 1 / 5.0, np.empty(size, np.int64),
+                     np.empty(size, np.int64))
+    # Sampling error of a mean over ~16 000 sampled cells: a few per cent at most.
+    assert abs(est - exact) < 0.05 * exact
+
+
+def test_cell_size_depends_on_density_not_on_crowd_size():
+    # Same density, 10x the agents: the same cell (the 1M crowd used to get a 6x smaller one,
+    # and a hashed grid, see test_cell_occupancy_estimate_is_unbiased_on_a_lattice).
+    hs = []
+    for n in (100_000, 1_000_000):
+        pos = _jittered_lattice(n)
+        hs.append(choose_cell_size(pos, np.full(n, 5.0), np.full(n, 10, dtype=np.int64)))
+        assert build_grid(pos, hs[-1])[7][2] == 0  # dense grid
+    assert 0.8 < hs[1] / hs[0] < 1.25
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])

@@ -308,9 +308,13 @@ def _count_array(value: Any, name: str, n: int) -> np.ndarray:
 
 # Parameters given as scalars, broadcast to (n,): kept for reuse, since a fresh 8n-byte array
 # per parameter and call costs page faults (about 1 ms per call at n = 100 000).  The
-# arrays only ever go to the kernels, which do not write to them.
+# arrays only ever go to the kernels, which do not write to them.  Arrays for other crowd
+# sizes are kept up to _BROADCAST_MAX_BYTES; those of the current size always (a call's six
+# parameters at n = 2 000 000 are 96 MB: a fixed cap below that re-allocated them on every
+# call).
 _BROADCAST: dict = {}
 _BROADCAST_MAX_BYTES = 64 * 2**20
+_BROADCAST_SAME_SIZE = 12
 
 
 def _broadcast(value: np.ndarray, n: int) -> np.ndarray:
@@ -320,8 +324,16 @@ def _broadcast(value: np.ndarray, n: int) -> np.ndarray:
     key = (value.dtype.str, value.tobytes(), n)
     arr = _BROADCAST.get(key)
     if arr is None:
-        if sum(a.nbytes for a in _BROADCAST.values()) + 8 * n > _BROADCAST_MAX_BYTES:
-            _BROADCAST.clear()
+        same = [k for k in _BROADCAST if k[2] == n]
+        other = sum(a.nbytes for k, a in _BROADCAST.items() if k[2] != n)
+        if other + 8 * n > _BROADCAST_MAX_BYTES:
+            for k in [k for k in _BROADCAST if k[2] != n]:
+                del _BROADCAST[k]
+        if len(same) >= _BROADCAST_SAME_SIZE:
+            # (More distinct values at this size than one call has parameters: a value that
+            # changes from call to call.  Start afresh rather than grow without bound.)
+            for k in same:
+                del _BROADCAST[k]
         arr = np.full(n, value[0], dtype=value.dtype)
         _BROADCAST[key] = arr
     return arr

@@ -108,27 +108,62 @@ def _median(a, m):
 
 
 @njit(**KERNEL_FLAGS)
-def _occupancy(positions, stride, x0, y0, inv_h, counts):
+def _sampled(i, stride):
+    """True for about one agent id in ``stride``, chosen by a hash of the id.
+
+    Bernoulli-like sampling: every ``stride``-th id would be a sample correlated with the
+    layout of a regular crowd (ids along the rows of a lattice), and the occupancy estimate of
+    :func:`_occupancy` assumes independent draws.  Measured on the 1M-agent crowd of the
+    benchmark: every 30th id estimated 8.8 agents per cell instead of 7.2, which shrank the cell
+    to a sixth and made a call 8x slower.
+    """
+    if stride <= 1:
+        return True
+    k = np.uint64(i) * _HASH_X
+    k ^= k >> np.uint64(31)
+    k *= _HASH_M
+    k ^= k >> np.uint64(29)
+    return k % np.uint64(stride) == np.uint64(0)
+
+
+@njit(**KERNEL_FLAGS)
+def _occupancy(positions, stride, x0, y0, inv_h, keys, counts):
     """Estimated mean, over agents, of how many agents share its cell (itself included).
 
-    Only every ``stride``-th agent is counted (a fraction ``p = 1 / stride``); for a sample,
-    ``E[sum c_s^2] / m = p * q + 1 - p``, which is inverted here.  ``counts`` is scratch of
-    a power-of-two size; hash collisions only make the estimate a little high.
+    About one agent in ``stride`` is counted (:func:`_sampled`, a fraction ``p``); for a
+    Bernoulli sample, ``E[sum c_s^2] / m = p * q + 1 - p``, which is inverted here.  ``keys``
+    and ``counts`` are scratch of one power-of-two size, at least twice the number of
+    samples: an open-addressing table of the sampled cells.  The count is exact (a bucket
+    shared by two cells would add to the estimate a bias of about ``m / size``, magnified
+    by ``1 / p``).
     """
     n = positions.shape[0]
     mask = counts.shape[0] - 1
-    counts[:] = 0
+    keys[:] = -1
     total = 0.0
     m = 0
-    for i in range(0, n, stride):
+    for i in range(n):
+        if not _sampled(i, stride):
+            continue
         cx = np.int64(math.floor((positions[i, 0] - x0) * inv_h))
         cy = np.int64(math.floor((positions[i, 1] - y0) * inv_h))
+        key = (cx << 32) | cy
         b = _hash_bucket(cx, cy, mask)
+        while keys[b] != key and keys[b] >= 0:
+            b = (b + 1) & mask
+        if keys[b] != key:
+            keys[b] = key
+            counts[b] = 0
         total += 2 * counts[b] + 1
         counts[b] += 1
         m += 1
+        if 2 * m >= counts.shape[0]:
+            # (The hash sampled more than the table holds: estimate from what we have.)
+            break
+    if m == 0:
+        return 1.0
     q_sample = total / m
-    p = m / n
+    p = m / n if 2 * m < counts.shape[0] else 1.0 / stride
     return (q_sample - 1.0 + p) / p
 
 
@@ -211,11 +246,13 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
         h = 1.0
         floor_h = min_h
 
-    counts = np.empty(_bucket_count(n // stride + 1), dtype=np.int64)
+    size = _bucket_count(2 * (n // stride + 1))
+    keys = np.empty(size, dtype=np.int64)
+    counts = np.empty(size, dtype=np.int64)
     for it in range(4):
         if h <= floor_h:
             break
-        q = _occupancy(positions, stride, x0, y0, 1.0 / h, counts)
+        q = _occupancy(positions, stride, x0, y0, 1.0 / h, keys, counts)
         # About pi*q agents lie within distance h of an agent in a 2-D crowd.
         expected = math.pi * q
         if it == 0 and expected < 1.5 * k_mean:
