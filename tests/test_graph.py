@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import networkx as nx
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from orcaform import graph
@@ -96,10 +97,17 @@ def test_from_adjacency_round_trip(t):
     np.testing.assert_array_equal(v.lb_matrix().toarray(), t.lb_matrix().toarray())
 
 
-def test_large_graph_uses_fast_path_with_same_answer(monkeypatch):
-    monkeypatch.setattr(graph, "_NX_LIMIT", 2)  # force the scipy BFS path
+def test_scipy_reachability_on_small_and_large_graphs():
     assert Topology(6, [(1, 2), (2, 3), (4, 5)], [1, 0, 0, 0, 0, 0]).unreachable() == [4, 5, 6]
     assert ring(30000, directed=True, pinned=[1]).unreachable() == []
+
+
+@settings(max_examples=60)
+@given(random_graphs())
+def test_unreachable_matches_networkx(t):
+    # An independent reference: networkx's descendants of the leader in to_networkx().
+    reach = nx.descendants(t.to_networkx(), 0)
+    assert t.unreachable() == [i for i in range(1, t.n_followers + 1) if i not in reach]
 
 
 # --------------------------------------------------------------------------- builders

@@ -448,6 +448,11 @@ class ConsensusController:
                pl, vl, al, out)
         return out
 
+    def kernel_args(self) -> tuple:
+        """``(indptr, indices, a, b, k1, k2)``: the graph (CSR adjacency, pinning gains) and
+        the gains in the argument order of :func:`consensus_serial`, for compiled loops."""
+        return (self._indptr, self._indices, self._a, self._b, self.k1, self.k2)
+
     def acceleration_stacked(
         self,
         P: ArrayLike,

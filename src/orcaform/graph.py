@@ -75,9 +75,6 @@ def _as_pinning(pinning: ArrayLike | Mapping[int, float] | None, n: int) -> np.n
     return b
 
 
-#: Above this many followers reachability uses scipy's compiled breadth-first search instead of
-#: networkx (same answer, tested; networkx needs seconds to build a 100 000-node DiGraph).
-_NX_LIMIT = 20_000
 
 
 def _unreachable_csgraph(adjacency: sp.csr_matrix, b: np.ndarray) -> list[int]:
@@ -305,9 +302,8 @@ class Topology:
 
     @cached_property
     def _unreachable(self) -> list[int]:
-        if self._n <= _NX_LIMIT:
-            reach = nx.descendants(self.to_networkx(), 0)
-            return [i for i in range(1, self._n + 1) if i not in reach]
+        # (scipy's BFS at every size: networkx's took 0.8 ms for the 4-follower graph of
+        # paper-1, paid again by every run of a sweep.)
         return _unreachable_csgraph(self._adjacency, self._b)
 
     def unreachable(self) -> list[int]:

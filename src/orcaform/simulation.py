@@ -35,7 +35,10 @@ from .scenario import Scenario, load_scenario
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
-__all__ = ["Simulation", "SimulationResult", "clamp_speed", "goal_velocities", "run_scenario"]
+__all__ = [
+    "Simulation", "SimulationResult", "clamp_speed", "compiled_loop_support", "goal_velocities",
+    "run_scenario",
+]
 
 
 # --------------------------------------------------------------------------- small pieces
@@ -273,6 +276,39 @@ def _check_memory(sc: Scenario) -> None:
         )
 
 
+#: Above this many bytes of pre-drawn preferred-velocity noise the compiled loop is not used.
+MAX_NOISE_BYTES = 256 * 2**20
+
+# Placeholders of the right types for the pieces a run does not use (one compiled
+# specialisation serves every configuration).
+_NO_CONTROLLER = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0),
+                  np.zeros(0), 0.0, 0.0)
+
+
+def _no_solver_args() -> tuple:
+    from .orca import api
+
+    return api.VelocitySolver(0, time_step=1.0, radius=1.0, max_speed=1.0, neighbor_dist=1.0,
+                              max_neighbors=1, time_horizon=1.0,
+                              time_horizon_obst=1.0).kernel_args()
+
+
+def compiled_loop_support(scenario: Scenario) -> str | None:
+    """Why the compiled loop (:mod:`orcaform.loop`) cannot run ``scenario``, or None if it can.
+
+    Supported: formation and goal scenarios, with or without ORCA and obstacles, with or
+    without ``pref_noise``.  Not supported (the Python loop runs instead):
+
+    * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
+      exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
+    """
+    sc = scenario
+    if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
+        return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
+                f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
+    return None
+
+
 class Simulation:
     """Run a scenario with the hybrid method.
 
@@ -300,13 +336,19 @@ class Simulation:
             )
         self.scenario = scenario
 
-    def run(self, progress: bool = False) -> SimulationResult:
+    def run(self, progress: bool = False, *, compiled: bool | None = None) -> SimulationResult:
         """Simulate ``scenario.n_steps`` steps and return the recorded arrays.
 
         Parameters
         ----------
         progress : bool
             Show a tqdm progress bar on stderr (only when stderr is a terminal).
+        compiled : bool, optional
+            ``None`` (default): run the whole loop in numba (:mod:`orcaform.loop`) when the
+            configuration is supported (:func:`compiled_loop_support`), else the Python loop.
+            ``False``: always the Python loop (the reference the compiled one is tested
+            against).  ``True``: the compiled loop, or an :class:`InputError` saying why it
+            cannot run this scenario.  Both loops give bit-identical results.
 
         Returns
         -------
@@ -369,24 +411,70 @@ class Simulation:
         vel = np.empty((T, n, 2))
         pref = np.empty((T, n, 2))
 
-        p = a.positions.copy()
-        v = a.velocities.copy()
-        row = 0
+        reason = compiled_loop_support(sc)
+        if compiled and reason is not None:
+            raise InputError(f"compiled = True: the compiled loop cannot run this scenario "
+                             f"({reason})")
         bar = _progress_bar(n_steps, sc.name) if progress else None
-        for k in range(n_steps):
-            vp = preferred(k, p, v)
-            if k == rec[row]:
-                pos[row], vel[row], pref[row] = p, v, vp
-                row += 1
-            v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
-            v = v_new
-            p = p + v_new * dt
-            if bar is not None and (k + 1) % 100 == 0:
-                bar.update(100)
-        pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
-        if bar is not None:
-            bar.update(n_steps - bar.n)
-            bar.close()
+        if compiled is not False and reason is None:
+            from . import loop
+
+            if sc.is_formation:
+                ctl_args = controller.kernel_args()
+                offsets_all = np.ascontiguousarray(np.stack(phase_offsets), dtype=np.float64)
+                goals = np.zeros((n, 2))
+                speed_goal = np.zeros(n)
+                la = la_all
+            else:
+                ctl_args = _NO_CONTROLLER
+                offsets_all = np.zeros((1, n, 2))
+                goals = np.ascontiguousarray(a.goals, dtype=np.float64)
+                speed_goal = np.ascontiguousarray(pref_speed, dtype=np.float64)
+                la = lp_all
+            if a.pref_noise > 0.0:
+                # The draws of the Python loop, all at once: one (n, 2) block per call of
+                # preferred(), n_steps + 1 calls, from the same Generator stream.
+                draw = rng.random((n_steps + 1, n, 2))
+                ang = 2.0 * np.pi * draw[..., 0]
+                mag = a.pref_noise * draw[..., 1]
+                noise = mag[..., None] * np.stack((np.cos(ang), np.sin(ang)), axis=-1)
+            else:
+                noise = np.zeros((0, n, 2))
+            solver_args = orca.kernel_args() if orca is not None else _no_solver_args()
+            p = np.ascontiguousarray(a.positions, dtype=np.float64).copy()
+            v = np.ascontiguousarray(a.velocities, dtype=np.float64).copy()
+            row = 0
+            block = n_steps if bar is None else max(1, min(n_steps, 1000))
+            for k0 in range(0, max(n_steps, 1), max(block, 1)):
+                k1 = min(n_steps, k0 + block)
+                row = loop.run_steps(
+                    k0, k1, n_steps, row, sc.is_formation, ctl_args, offsets_all,
+                    phase_of_step, lp_all, lv_all, la, goals, speed_goal, noise,
+                    np.ascontiguousarray(a.max_speed, dtype=np.float64), float(dt),
+                    orca is not None, solver_args, rec, p, v, pos, vel, pref,
+                )
+                if bar is not None:
+                    bar.update(k1 - k0)
+            if bar is not None:
+                bar.close()
+        else:
+            p = a.positions.copy()
+            v = a.velocities.copy()
+            row = 0
+            for k in range(n_steps):
+                vp = preferred(k, p, v)
+                if k == rec[row]:
+                    pos[row], vel[row], pref[row] = p, v, vp
+                    row += 1
+                v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
+                v = v_new
+                p = p + v_new * dt
+                if bar is not None and (k + 1) % 100 == 0:
+                    bar.update(100)
+            pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
+            if bar is not None:
+                bar.update(n_steps - bar.n)
+                bar.close()
 
         offsets = np.stack(phase_offsets)[phase_of_step[rec]]
         return SimulationResult(

@@ -32,6 +32,7 @@ from .obstacles import Obstacles
 
 __all__ = [
     "STAGE_FULL", "STAGE_LINES", "STAGE_NEIGHBORS", "VelocitySolver", "compute_velocities",
+    "orca_step",
 ]
 
 #: Stages of :func:`_orca_driver` (for profiling: stop after the neighbour search, after the
@@ -94,33 +95,42 @@ def _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_d
 
 
 @njit(**KERNEL_FLAGS)
+def _chunk_scratch(k_cap, m):
+    """Scratch of one chunk for neighbour lists of width ``k_cap`` and ``m`` obstacle edges."""
+    k_buf = max(k_cap, 1)
+    return (
+        np.empty((_CHUNK, k_buf), dtype=np.int64),  # neighbour slots
+        np.empty((_CHUNK, k_buf)),  # their squared distances
+        np.empty(_CHUNK, dtype=np.int64),  # neighbour counts
+        np.empty((m + k_buf, 4)),  # ORCA lines
+        np.empty((m + k_buf, 4)),  # LP3's projected lines
+        np.empty(max(m, 1)),  # obstacle neighbour distances
+        np.empty(max(m, 1), dtype=np.int64),  # obstacle neighbour ids
+        np.empty(m + 1, dtype=np.int64),  # obstacle tree stack
+        np.empty((_CHUNK, 2)),  # results of the chunk
+    )
+
+
+@njit(**KERNEL_FLAGS)
 def _orca_chunk(
     c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv,
     skm, k_cap,
     ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-    ob_tree_right, stage, out,
+    ob_tree_right, stage, out, scratch,
 ):
     """All the work for the agents in sorted slots ``visit[c * _CHUNK:(c + 1) * _CHUNK]``.
 
-    Allocates this chunk's scratch once (neighbour lists, ORCA lines, projected lines,
-    obstacle scratch) and writes each agent's new velocity into its own row of ``out``: first
-    into a chunk buffer, then all at once (writing by agent id in between the work would miss
-    the cache on every agent when the ids are not spatially ordered).
+    ``scratch`` is :func:`_chunk_scratch` (neighbour lists, ORCA lines, projected lines,
+    obstacle scratch, results), reused for all the agents of the chunk.  Each agent's new
+    velocity goes into its own row of ``out``: first into a chunk buffer, then all at once
+    (writing by agent id in between the work would miss the cache on every agent when the
+    ids are not spatially ordered).
     """
     n = order.shape[0]
     m = ob_point.shape[0]
-    k_buf = max(k_cap, 1)
     v0 = c * _CHUNK
     v1 = min(n, v0 + _CHUNK)
-    nbr_slot = np.empty((_CHUNK, k_buf), dtype=np.int64)
-    nbr_dsq = np.empty((_CHUNK, k_buf))
-    nbr_count = np.empty(_CHUNK, dtype=np.int64)
-    lines = np.empty((m + k_buf, 4))
-    proj_lines = np.empty((m + k_buf, 4))
-    ob_dist = np.empty(max(m, 1))
-    ob_id = np.empty(max(m, 1), dtype=np.int64)
-    ob_stack = np.empty(m + 1, dtype=np.int64)
-    res = np.empty((_CHUNK, 2))
+    nbr_slot, nbr_dsq, nbr_count, lines, proj_lines, ob_dist, ob_id, ob_stack, res = scratch
     _query_slots(
         v0, v1, visit, sv[_ND], skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
         table, nbr_slot, nbr_dsq, nbr_count,
@@ -203,12 +213,13 @@ def _orca_driver(
      k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
                      max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
     inv_time_step = 1.0 / time_step
+    m = ob_point.shape[0]
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
             visit, sv, skm, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-            ob_tree_right, stage, out,
+            ob_tree_right, stage, out, _chunk_scratch(k_cap, m),
         )
 
 
@@ -221,6 +232,23 @@ def _orca_driver_serial(
 ):
     """:func:`_orca_driver` without threads, for small crowds and one-thread runs (no
     parallel-region start-up, which dominates below a few hundred agents)."""
+    _orca_serial_into(
+        positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
+        max_neighbors, time_horizon, time_horizon_obst, time_step,
+        ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+        ob_tree_right, stage, out, iwork, fwork, None,
+    )
+
+
+@njit(**KERNEL_FLAGS)
+def _orca_serial_into(
+    positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
+    time_horizon, time_horizon_obst, time_step,
+    ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+    ob_tree_right, stage, out, iwork, fwork, scratch,
+):
+    """The serial driver's body; ``scratch`` is one :func:`_chunk_scratch` wide enough for
+    this call (reused for every chunk), or None to allocate it here."""
     n = positions.shape[0]
     if n == 0:
         return
@@ -228,13 +256,36 @@ def _orca_driver_serial(
      k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
                      max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
     inv_time_step = 1.0 / time_step
+    if scratch is None:
+        own = _chunk_scratch(k_cap, ob_point.shape[0])
+    else:
+        own = scratch
     for c in range((n + _CHUNK - 1) // _CHUNK):
         _orca_chunk(
             c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
             visit, sv, skm, k_cap,
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
-            ob_tree_right, stage, out,
+            ob_tree_right, stage, out, own,
         )
+
+
+@njit(**KERNEL_FLAGS)
+def orca_step(positions, velocities, pref_velocities, solver_args, out):
+    """One ORCA step on one thread, for compiled loops: ``out <- new velocities`` (n, 2).
+
+    ``solver_args`` is :meth:`VelocitySolver.kernel_args` (validated parameters, obstacles and
+    a workspace); the result is bit for bit that of calling the solver.  The state arrays
+    must be finite, C-contiguous float64 ``(n, 2)`` (the caller's loop guarantees it).
+    """
+    (radius, max_speed, neighbor_dist, max_neighbors, time_horizon, time_horizon_obst,
+     time_step, ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex,
+     ob_tree_left, ob_tree_right, iwork, fwork, scratch) = solver_args
+    _orca_serial_into(
+        positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
+        max_neighbors, time_horizon, time_horizon_obst, time_step,
+        ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+        ob_tree_right, STAGE_FULL, out, iwork, fwork, scratch,
+    )
 
 
 # ---------------------------------------------------------------------------- validation
@@ -554,4 +605,17 @@ class VelocitySolver:
         vel = _state_array(velocities, "velocities", self.n)
         pref = _state_array(pref_velocities, "pref_velocities", self.n)
         return _run((pos, vel, pref, *self._params), STAGE_FULL)
+
+    def kernel_args(self) -> tuple:
+        """The validated parameters, the obstacle arrays and a fresh workspace, as the tuple
+        :func:`orca_step` takes (for compiled loops that call ORCA without Python)."""
+        rad, speed, nd, kmax, tau, tau_obst, dt, obstacles = self._params
+        n = self.n
+        iwork = np.empty(int(grid_work_size(n)) + 2 * n, dtype=np.int64)
+        fwork = np.empty((11, n))
+        # As wide as the widest neighbour list of any call (_setup's k_cap).
+        k_cap = int(min(kmax.max(), n - 1)) if n > 0 else 0
+        scratch = _chunk_scratch(k_cap, obstacles.kernel_args()[0].shape[0])
+        return (rad, speed, nd, kmax, tau, tau_obst, float(dt), *obstacles.kernel_args(),
+                iwork, fwork, scratch)
 

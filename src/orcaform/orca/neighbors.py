@@ -42,6 +42,8 @@ _HASH_M = np.uint64(0xBF58476D1CE4E5B9)
 _DENSE_CELLS_PER_AGENT = 4
 # choose_cell_size looks at about this many agents.
 _SAMPLE = 32768
+# Up to this many agents choose_cell_size takes the bounding box as the cell.
+_SMALL_CROWD = 32
 # Relative slack in the cell-rectangle bounds: a point's cell comes from a rounded division,
 # so it may sit a few ulps outside its nominal rectangle.  Never prune on that margin.
 _SLACK = 1e-6
@@ -215,6 +217,17 @@ def choose_cell_size(positions, neighbor_dist, max_neighbors):
             k_sum += min(max_neighbors[i], n - 1)
     if searching == 0 or n < 2:
         return 0.0
+    if n <= _SMALL_CROWD:
+        # A handful of agents: one cell the size of the bounding box (at most 2 x 2 cells);
+        # scanning everybody is cheaper than estimating a better cell, and allocates nothing.
+        # (Below 1e-200 the reciprocal could overflow: then one cell of 1 m holds everybody.
+        # An infinite extent takes the general path.)
+        x0, x1, y0, y1 = _bounding_box(positions)
+        extent = max(x1 - x0, y1 - y0)
+        if extent > 1e-200 and math.isfinite(extent):
+            return extent
+        if extent <= 1e-200:
+            return 1.0
     # The median neighbour distance of (a deterministic sample of) the searching agents.
     stride = max(1, n // _SAMPLE)
     nd = np.empty(n // stride + 1)

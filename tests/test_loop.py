@@ -1,0 +1,92 @@
+"""The compiled hybrid loop (orcaform.loop) against the Python loop of Simulation.run.
+
+Both loops do the same floating-point operations in the same order, so every recorded array
+must be bit-identical (``np.array_equal``, no tolerance).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orcaform import loop, simulation
+from orcaform.errors import InputError
+from orcaform.scenario import load_scenario
+from orcaform.simulation import Simulation, compiled_loop_support
+
+FIELDS = ("time", "step", "positions", "velocities", "pref_velocities", "leader_position",
+          "leader_velocity", "offsets", "radius", "change_times")
+
+
+def assert_same(a, b):
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        assert np.array_equal(x, y), (name, float(np.max(np.abs(x - y))))
+    assert a.collision_avoidance == b.collision_avoidance
+
+
+@pytest.mark.parametrize("name", [
+    "paper-1",
+    "blocks",  # goal scenario, obstacles, pref_noise
+    pytest.param("paper-2", marks=pytest.mark.slow),  # 40 000 steps
+    pytest.param("circle", marks=pytest.mark.slow),  # 250 agents, 3600 steps
+])
+def test_compiled_loop_equals_python_loop(name):
+    sc = load_scenario(name)
+    assert compiled_loop_support(sc) is None
+    assert_same(Simulation(sc).run(compiled=True), Simulation(sc).run(compiled=False))
+
+
+@pytest.mark.parametrize("overrides", [
+    {"collision_avoidance.enabled": False},
+    {"record_every": 7, "duration": 30.0},
+    {"duration": 0.05},  # one step
+    {"agents.pref_noise": 0.05, "duration": 20.0},
+])
+def test_compiled_loop_equals_python_loop_variants(overrides):
+    sc = load_scenario("paper-1", overrides)
+    assert_same(Simulation(sc).run(compiled=True), Simulation(sc).run(compiled=False))
+
+
+def test_progress_bar_runs_in_blocks_with_the_same_result():
+    # progress=True enters the compiled loop once per 1000 steps (to update the bar).
+    sc = load_scenario("paper-1", {"duration": 120.0})
+    assert_same(Simulation(sc).run(progress=True), Simulation(sc).run(compiled=False))
+
+
+def test_default_is_the_compiled_loop(monkeypatch):
+    calls = []
+    real = loop.run_steps
+
+    def counting(*args):
+        calls.append(args[:2])
+        return real(*args)
+
+    monkeypatch.setattr(loop, "run_steps", counting)
+    sc = load_scenario("paper-1", {"duration": 5.0})
+    Simulation(sc).run()
+    assert calls == [(0, sc.n_steps)]
+    calls.clear()
+    Simulation(sc).run(compiled=False)
+    assert calls == []
+
+
+def test_unsupported_configuration_falls_back_to_the_python_loop(monkeypatch):
+    # Pre-drawn noise above MAX_NOISE_BYTES: the compiled loop declines, the Python loop runs
+    # (same answer), and compiled=True says why in one line.
+    monkeypatch.setattr(simulation, "MAX_NOISE_BYTES", 1000)
+    sc = load_scenario("blocks", {"duration": 5.0})
+    reason = compiled_loop_support(sc)
+    assert reason is not None and "pref_noise" in reason
+
+    def refuse(*args):
+        raise AssertionError("the compiled loop must not run")
+
+    monkeypatch.setattr(loop, "run_steps", refuse)
+    got = Simulation(sc).run()
+    monkeypatch.undo()
+    assert_same(got, Simulation(sc).run(compiled=False))
+    monkeypatch.setattr(simulation, "MAX_NOISE_BYTES", 1000)
+    with pytest.raises(InputError, match="compiled = True.*pref_noise"):
+        Simulation(sc).run(compiled=True)
