@@ -90,3 +90,13 @@ def test_unsupported_configuration_falls_back_to_the_python_loop(monkeypatch):
     monkeypatch.setattr(simulation, "MAX_NOISE_BYTES", 1000)
     with pytest.raises(InputError, match="compiled = True.*pref_noise"):
         Simulation(sc).run(compiled=True)
+
+
+def test_3d_runs_use_the_python_loop():
+    from test_formation_3d import _cube_scenario
+
+    sc = _cube_scenario({"duration": 2.0})
+    assert compiled_loop_support(sc) == "3-D runs are not compiled yet"
+    assert Simulation(sc).run().positions.shape == (41, 8, 3)
+    with pytest.raises(InputError, match="3-D runs"):
+        Simulation(sc).run(compiled=True)

@@ -351,10 +351,14 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
     Supported: formation and goal scenarios, with or without ORCA and obstacles, with or
     without ``pref_noise``.  Not supported (the Python loop runs instead):
 
+    * 3-D runs (``Scenario.dim == 3``: their avoidance is :mod:`orcaform.orca3d`, not yet
+      composed into the compiled loop);
     * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
       exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
     """
     sc = scenario
+    if sc.dim != 2:
+        return "3-D runs are not compiled yet"
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
         return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
                 f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
