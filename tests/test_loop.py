@@ -11,7 +11,7 @@ import pytest
 
 from orcaform import loop, simulation
 from orcaform.errors import InputError
-from orcaform.scenario import load_scenario
+from orcaform.scenario import list_scenarios, load_scenario
 from orcaform.simulation import Simulation, compiled_loop_support
 
 FIELDS = ("time", "step", "positions", "velocities", "pref_velocities", "leader_position",
@@ -100,3 +100,24 @@ def test_3d_runs_use_the_python_loop():
     assert Simulation(sc).run().positions.shape == (41, 8, 3)
     with pytest.raises(InputError, match="3-D runs"):
         Simulation(sc).run(compiled=True)
+
+
+@pytest.mark.parametrize("name, overrides, fragment", [
+    ("paper-1-avo", {"duration": 2.0}, ""),
+    ("paper-1", {"agents.max_accel": 2.0, "duration": 2.0}, "max_accel"),
+])
+def test_second_order_configurations_use_the_python_loop(name, overrides, fragment):
+    sc = load_scenario(name, overrides)
+    reason = compiled_loop_support(sc)
+    assert reason is not None and fragment in reason
+    assert_same(Simulation(sc).run(), Simulation(sc).run(compiled=False))
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_every_builtin_gives_the_python_loop_result(name):
+    # Whatever the default picks (compiled or, for a configuration it does not cover, the
+    # Python loop), the answer is the Python loop's: a feature added to the hybrid step that
+    # the compiled loop does not know must show up here.
+    sc = load_scenario(name)
+    sc = load_scenario(name, {"duration": min(sc.duration, 40 * sc.dt)})
+    assert_same(Simulation(sc).run(), Simulation(sc).run(compiled=False))

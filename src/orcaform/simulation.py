@@ -370,12 +370,23 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
 
     * 3-D runs (``Scenario.dim == 3``: their avoidance is :mod:`orcaform.orca3d`, not yet
       composed into the compiled loop);
+    * ``collision_avoidance.method = "avo"``, ``agents.max_accel`` (saturation of ``u``),
+      ``agents.goal_rule = "circle"`` and blended formation transitions
+      (:mod:`orcaform.second_order`: not yet composed into the compiled loop);
     * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
       exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
     """
     sc = scenario
     if sc.dim != 2:
         return "3-D runs are not compiled yet"
+    if sc.collision_avoidance and sc.avoidance_method != "orca":
+        return f"collision_avoidance.method = {sc.avoidance_method!r} is not compiled yet"
+    if sc.agents.max_accel is not None:
+        return "agents.max_accel (input saturation) is not compiled yet"
+    if sc.agents.goal_rule != "arrive":
+        return f"agents.goal_rule = {sc.agents.goal_rule!r} is not compiled yet"
+    if sc.formation is not None and any(t > 0.0 for t in (sc.formation.transitions or ())):
+        return "formation transitions (blended offset changes) are not compiled yet"
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
         return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
                 f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
