@@ -117,6 +117,14 @@ def test_payload_is_the_trajectory(paper1_dir: Path):
     np.testing.assert_array_equal(H[1], run.arrays["offsets"][-1])
 
 
+def test_write_viewer_from_the_package_root(paper1_dir: Path):
+    import orcaform
+
+    assert orcaform.write_viewer is write_viewer
+    path = orcaform.write_viewer(paper1_dir, paper1_dir / "root.html")
+    assert path.read_bytes() == (paper1_dir / "viewer.html").read_bytes()  # deterministic
+
+
 def test_writing_the_viewer_is_fast(paper1_dir: Path):
     write_viewer(paper1_dir, paper1_dir / "warm.html")  # numba's cached kernel, loaded once
     t0 = time.perf_counter()

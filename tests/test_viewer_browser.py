@@ -374,3 +374,66 @@ def test_three_d_run_gets_a_top_and_a_side_view(tmp_path, browser):
         assert page.errors == [] and page.blocked == []
     finally:
         page.close()
+
+
+CUBE = """
+name = "cube-swap"
+description = "eight agents form a cube from twice its size, each heading for the opposite vertex"
+dt = 0.05
+duration = 8.0
+[agents]
+positions = {positions}
+radius = 0.5
+max_speed = 5.0
+neighbor_dist = 10.0
+max_neighbors = 8
+time_horizon = 3.0
+time_horizon_obst = 3.0
+[control]
+k1 = 1.5
+k2 = 3.5
+[graph]
+edges = [[1, 2], [1, 3], [1, 5], [8, 4], [8, 6], [8, 7]]
+leader = [1, 8]
+[leader]
+trajectory = "line"
+velocity = [0.2, 0.0, 0.1]
+[formation]
+offsets = {offsets}
+[[obstacles]]
+center = [0.0, 12.0, 0.0]
+radius = 2.0
+"""
+
+
+def test_a_3d_scenario_run_end_to_end(tmp_path, browser):
+    """A real 3-D run (`orcaform run FILE --html`): both views draw the closest approach at the
+    distances of its x-y and x-z projections."""
+    from orcaform.formation import cube
+
+    h = cube(10.0)
+    f = tmp_path / "cube.toml"
+    f.write_text(CUBE.format(positions=(2 * h).tolist(), offsets=(-h).tolist()))
+    out = tmp_path / "run"
+    # avoidance off: the formation side of 3-D runs is independent of the 3-D ORCA engine
+    assert main(["run", str(f), "--out", str(out), "--html", "--no-avoidance", "--no-figures",
+                 "--no-progress"]) == 0  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    with np.load(out / "trajectory.npz") as z:
+        assert z["positions"].shape[2] == 3
+        k = int(np.argmin(np.abs(z["time"] - m["min_clearance_time"])))
+        p = z["positions"][k]
+    page = Page(browser, out / "viewer.html")
+    try:
+        assert page.js("() => document.querySelectorAll('#views canvas').length") == 2
+        page.page.click("#events button.closest")
+        a, b = m["min_clearance_pair"]
+        for view, (ax0, ax1) in enumerate(((0, 1), (0, 2))):
+            A = page.js(f"() => window.orcaformViewer.agentOnScreen({a}, {view})")
+            B = page.js(f"() => window.orcaformViewer.agentOnScreen({b}, {view})")
+            drawn = math.hypot(A["x"] - B["x"], A["y"] - B["y"]) / A["scale"]
+            true = math.hypot(*(p[a - 1, [ax0, ax1]] - p[b - 1, [ax0, ax1]]))
+            assert drawn == pytest.approx(true, abs=1e-4)  # float32 positions
+        assert page.errors == [] and page.blocked == []
+    finally:
+        page.close()

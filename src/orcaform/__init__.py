@@ -34,6 +34,7 @@ _LAZY = {
     "stability_report": "stability",
     "compute_velocities": "orca",
     "Obstacles": "orca",
+    "write_viewer": "viewer",
 }
 
 __all__ = [

@@ -320,8 +320,9 @@
       ctx.strokeStyle = "#d32f2f"; ctx.lineWidth = 2; ctx.setLineDash([5, 3]);
       ctx.beginPath(); ctx.arc(x, y, r + 5, 0, 2 * Math.PI); ctx.stroke(); ctx.setLineDash([]);
     }
-    // agents: opaque discs to scale (radius in metres x pixels per metre)
-    for (let i = 0; i < run.n; i++) {
+    // agents: opaque discs to scale (radius in metres x pixels per metre); in 3-D the nearer
+    // ones on top (top view: higher z; side view x-z, seen from -y: smaller y)
+    for (const i of this.depthOrder(k)) {
       const [x, y] = this.toScreen(run.pos(k, i, a), run.pos(k, i, b));
       const r = run.radius[i] * this.scale;
       ctx.beginPath(); ctx.arc(x, y, Math.max(r, 0.75), 0, 2 * Math.PI);
@@ -349,6 +350,12 @@
       ctx.fillText("leader", L[0] + 9, L[1]);
     }
     this.drawScaleBar();
+  };
+  View.prototype.depthOrder = function (k) {
+    const run = this.run, order = [...Array(run.n).keys()];
+    if (run.dim !== 3) return order;
+    const depth = 3 - this.axes[0] - this.axes[1], sign = depth === 2 ? 1 : -1;
+    return order.sort((i, j) => sign * (run.pos(k, i, depth) - run.pos(k, j, depth)) || i - j);
   };
   View.prototype.drawGrid = function () {
     const ctx = this.ctx, step = niceStep(90 / this.scale);
