@@ -363,3 +363,29 @@ def test_blocks_every_agent_within_20_m_of_its_goal_by_1200_s():
     # Blocks.cc's own criterion (its 25 agents per group share one goal, so they crowd it)
     res = Simulation(load_scenario("blocks", {"duration": 1200.0})).run()
     assert _dist(res)[-1].max() < 20.0
+
+
+# --------------------------------------------------------------------------- compiled loop
+
+
+@pytest.mark.parametrize("case", ["ring24", "triangle_swap", "paper-1@0.5"])
+def test_compiled_loop_resolves_jams_bit_for_bit_as_the_python_loop(case):
+    from orcaform.simulation import compiled_loop_support
+
+    if case == "paper-1@0.5":
+        sc = load_scenario("paper-1", {"agents.time_horizon": 0.5,
+                                       "agents.time_horizon_obst": 0.5})  # fmt: skip
+    else:
+        sc = load_scenario(EXAMPLES / f"{case}.toml")
+    assert compiled_loop_support(sc) is None
+    a, b = Simulation(sc).run(compiled=True), Simulation(sc).run(compiled=False)
+    for key, x in a.arrays().items():
+        assert np.asarray(x).tobytes() == np.asarray(b.arrays()[key]).tobytes(), key
+    assert a.deadlock_log == b.deadlock_log and a.deadlock_log["count"] > 0
+
+
+def test_optimal_assignment_runs_the_python_loop():
+    from orcaform.simulation import compiled_loop_support
+
+    sc = load_scenario("paper-1", {"formation.assignment": "optimal"})
+    assert "assignment" in compiled_loop_support(sc)

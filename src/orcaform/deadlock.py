@@ -55,6 +55,7 @@ __all__ = [
     "JamResolver",
     "MECHANISMS",
     "detour_velocities",
+    "jam_step",
     "jam_update",
 ]
 
@@ -252,6 +253,29 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
 
 
 @njit(**KERNEL_FLAGS)
+def jam_step(k, err, reset, state, params):
+    """:func:`jam_update` on the tuples of :meth:`JamResolver.kernel_state` and
+    :meth:`JamResolver.kernel_params`; also counts the steps with an active agent.
+
+    ``state = (best, since, until, angle, d_detect, episode, failures, events, n_events,
+    active, active_steps)`` (``active_steps`` an int64 (1,) counter); ``params =
+    (detect_distance, window_steps, progress, hold_steps, clear_distance, side_angle,
+    first_mechanism, escalate, side_turns, attempts, rest_steps, seed)``.  Returns the number
+    of active agents (their rows of ``state[9]`` are True)."""
+    best, since, until, angle, d_detect, episode, failures, events, n_events, active, steps = \
+        state
+    (detect_distance, window_steps, progress, hold_steps, clear_distance, side_angle,
+     first_mechanism, escalate, side_turns, attempts, rest_steps, seed) = params
+    count = jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures,
+                       events, n_events, detect_distance, window_steps, progress, hold_steps,
+                       clear_distance, side_angle, first_mechanism, escalate, side_turns,
+                       attempts, rest_steps, seed, active)
+    if count > 0:
+        steps[0] += 1
+    return count
+
+
+@njit(**KERNEL_FLAGS)
 def detour_velocities(v_pref, err, active, angle, slot_vx, slot_vy, speed, rate, dt):
     """Point the active agents' preferred velocities at their detour targets, in place.
 
@@ -353,23 +377,33 @@ class JamResolver:
         self.n_events = np.zeros(1, dtype=np.int64)
         self.active = np.zeros(n, dtype=np.bool_)
         self.n_active = 0
-        self.active_steps = 0
+        self._active_steps = np.zeros(1, dtype=np.int64)
+
+    def kernel_state(self) -> tuple:
+        """The state arrays, in the order :func:`jam_step` takes them (updated in place)."""
+        return (self.best, self.since, self.until, self.angle, self.d_detect, self.episode,
+                self.failures, self.events, self.n_events, self.active,
+                self._active_steps)  # fmt: skip
+
+    def kernel_params(self) -> tuple:
+        """The parameters in steps and radians, in the order :func:`jam_step` takes them."""
+        p = self.params
+        return (float(p.detect_distance), int(self.window_steps), float(p.progress),
+                int(self.hold_steps), float(p.clear_distance), math.radians(p.side_angle),
+                MECHANISMS.index(p.mechanism), bool(p.escalate), int(p.side_turns),
+                int(p.attempts), int(self.rest_steps), int(self.seed))  # fmt: skip
+
+    @property
+    def active_steps(self) -> int:
+        """Steps so far in which at least one agent steered to a detour."""
+        return int(self._active_steps[0])
 
     def update(self, k: int, err: np.ndarray, reset: bool = False) -> np.ndarray:
         """One step of the detector; returns the ``active`` mask (n,) (a view of state).
 
         ``err`` (n, 2) is ``P - target`` (m); ``reset`` after the targets jumped."""
-        p = self.params
-        self.n_active = jam_update(
-            k, np.ascontiguousarray(err, dtype=np.float64), bool(reset), self.best, self.since,
-            self.until, self.angle, self.d_detect, self.episode, self.failures, self.events,
-            self.n_events, p.detect_distance, self.window_steps, p.progress, self.hold_steps,
-            p.clear_distance, math.radians(p.side_angle), MECHANISMS.index(p.mechanism),
-            bool(p.escalate), int(p.side_turns), int(p.attempts), self.rest_steps, self.seed,
-            self.active,
-        )  # fmt: skip
-        if self.n_active:
-            self.active_steps += 1
+        self.n_active = jam_step(k, np.ascontiguousarray(err, dtype=np.float64), bool(reset),
+                                 self.kernel_state(), self.kernel_params())  # fmt: skip
         return self.active
 
     def steer(self, v_pref: np.ndarray, err: np.ndarray, slot_velocity: np.ndarray,
