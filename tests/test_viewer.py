@@ -113,6 +113,10 @@ def test_payload_is_the_trajectory(paper1_dir: Path):
     assert d["geometry"]["edges"] == [[0, 1], [0, 2], [1, 3], [2, 3]]
     assert d["geometry"]["leader_links"] == [0, 1]
     assert d["phase_rows"] == [0, 2000]
+    # the parameters panel: every key, arrays of tables walked into, long arrays summarised
+    params = dict(map(tuple, d["params"]))
+    assert params["formation.changes[0].time"] == "100.0"
+    assert params["collision_avoidance.enabled"] == "true" and params["control.k2"] == "3.5"
     H = f32(d["phase_offsets"]).reshape(2, 4, 2)
     np.testing.assert_array_equal(H[1], run.arrays["offsets"][-1])
 

@@ -210,15 +210,16 @@ def _params(sc: Mapping[str, Any]) -> list[list[str]]:
         if isinstance(v, Mapping):
             for k, x in v.items():
                 walk(f"{prefix}.{k}" if prefix else str(k), x)
+        elif isinstance(v, list) and v and all(isinstance(x, Mapping) for x in v):
+            for i, x in enumerate(v):  # arrays of tables: formation.changes, obstacles
+                walk(f"{prefix}[{i}]", x)
         elif isinstance(v, list):
-            flat = np.asarray(v, dtype=object).ravel() if v else np.zeros(0)
-            simple = all(isinstance(x, int | float | str | bool) for x in flat)
-            if simple and len(json.dumps(v)) <= 60:
-                rows.append([prefix, json.dumps(v)])
-            else:
-                rows.append([prefix, f"[{len(v)} entries]"])
+            text = json.dumps(v, default=str)
+            rows.append([prefix, text if len(text) <= 60 else f"[{len(v)} entries]"])
+        elif isinstance(v, bool):
+            rows.append([prefix, "true" if v else "false"])  # as in the TOML file
         else:
-            rows.append([prefix, str(v) if not isinstance(v, str) else v])
+            rows.append([prefix, str(v)])
 
     for key, value in sc.items():
         if key in ("name", "description"):
