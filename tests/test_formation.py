@@ -70,22 +70,29 @@ def test_square_is_the_papers_offsets():
 
 def test_grid_line_circle_wedge():
     g = grid(2, 3, 2.0)
-    np.testing.assert_allclose(g.mean(axis=0), 0.0, atol=1e-15)
+    # offsets are small integers, so their sum and mean are exact
+    np.testing.assert_array_equal(g.mean(axis=0), 0.0)
     np.testing.assert_array_equal(g[0], [-2, -1])
     np.testing.assert_array_equal(g[5], [2, 1])
     ln = line(4, 1.5, angle=math.pi / 2)
-    np.testing.assert_allclose(ln[:, 0], 0.0, atol=1e-15)
-    np.testing.assert_allclose(np.diff(ln[:, 1]), 1.5)
+    # cos(fl(pi/2)) = 6.1e-17 (pi/2 is not a double) times |s| <= 2.25; sin(fl(pi/2)) rounds
+    # to 1, so the steps of +-0.75, +-2.25 are exact
+    np.testing.assert_allclose(ln[:, 0], 0.0, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.diff(ln[:, 1]), 1.5)
     c = circle(6, 2.0, phase=0.1)
-    np.testing.assert_allclose(np.hypot(*c.T), 2.0)
-    np.testing.assert_allclose(c[0], [2 * math.cos(0.1), 2 * math.sin(0.1)])
+    # a few roundings (relative u each) in r cos, r sin and hypot; numpy's cos may differ
+    # from math's by 1 ulp
+    np.testing.assert_allclose(np.hypot(*c.T), 2.0, rtol=1e-15)
+    np.testing.assert_allclose(c[0], [2 * math.cos(0.1), 2 * math.sin(0.1)], rtol=1e-15)
     w = wedge(5, 1.0, half_angle=math.pi / 6)
     np.testing.assert_array_equal(w[0], [0, 0])
     assert np.all(w[1:, 0] < 0)  # behind the apex for heading 0
-    np.testing.assert_allclose(w[1], [w[2, 0], -w[2, 1]])  # the arms mirror each other
-    np.testing.assert_allclose(w[1], [-math.cos(math.pi / 6), math.sin(math.pi / 6)])
+    # heading 0 rotates by cos 0 = 1, sin 0 = 0 exactly: the arms are the same products with
+    # the sign of y flipped, and follower 2 is exactly (-cos, sin) of the half angle
+    np.testing.assert_array_equal(w[1], [w[2, 0], -w[2, 1]])  # the arms mirror each other
+    np.testing.assert_array_equal(w[1], [-math.cos(math.pi / 6), math.sin(math.pi / 6)])
     assert w[1, 1] > 0 > w[2, 1]  # 2 on the left arm, 3 on the right
-    np.testing.assert_allclose(np.hypot(*w[3]), 2.0)
+    np.testing.assert_allclose(np.hypot(*w[3]), 2.0, rtol=1e-15)  # cos, sin, hypot: a few u
     up = wedge(3, 1.0, heading=math.pi / 2)
     assert np.all(up[1:, 1] < 0)
 
@@ -165,6 +172,8 @@ def test_kernel_equals_naive_eq3_and_stacked_form(topology, k1, k2, seed):
     ctl = ConsensusController(topology, k1, k2)
     u = ctl.acceleration(P, V, H, pl, vl, al)
     expected = naive_eq3(topology, k1, k2, P, V, H, pl, vl, al)
+    # Both sum <= 8 terms of size <= 3 (5 * 60 + 5 * 8) ~ 1e3 (weights, gains, |dP - dH|, |dV|)
+    # in different orders: recursive summation bounds the gap by 8 u * 8e3 ~ 7e-12.
     np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-11)
     # (L+B) e_P expands to the neighbour differences because the rows of L sum to zero
     np.testing.assert_allclose(ctl.acceleration_stacked(P, V, H, pl, vl, al), expected,
@@ -209,7 +218,8 @@ def test_permuting_followers_permutes_the_output():
     P, V, H, pl, vl, al = random_state(rng, 5)
     u = ConsensusController(t, 1.2, 2.0).acceleration(P, V, H, pl, vl, al)
     up = ConsensusController(tp, 1.2, 2.0).acceleration(P[perm], V[perm], H[perm], pl, vl, al)
-    np.testing.assert_allclose(up, u[perm], rtol=1e-14, atol=1e-14)
+    # a ring: one in-neighbour each, so each row is the same operations in the same order
+    np.testing.assert_array_equal(up, u[perm])
 
 
 def test_in_formation_the_law_is_pure_feed_forward():
@@ -220,12 +230,14 @@ def test_in_formation_the_law_is_pure_feed_forward():
     P = pl + H
     V = np.tile(vl, (4, 1))
     u = ctl.acceleration(P, V, H, pl, vl, al)
-    np.testing.assert_allclose(u, np.tile(al, (4, 1)), atol=1e-15)
+    # pl + H and back is exact for these small binary values (e_p == 0 below), so every
+    # feedback term is an exact zero
+    np.testing.assert_array_equal(u, np.tile(al, (4, 1)))
     e_p, e_v = tracking_errors(P, V, H, pl, vl)
     assert np.all(e_p == 0) and np.all(e_v == 0)
     out = np.empty((4, 2))
     assert ctl.acceleration(P, V, H, pl, vl, None, out=out) is out
-    np.testing.assert_allclose(out, 0.0, atol=1e-15)
+    np.testing.assert_array_equal(out, 0.0)
 
 
 def test_controller_errors():

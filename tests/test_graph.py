@@ -70,11 +70,14 @@ def test_directed_edge_means_sender_then_receiver():
 @given(random_graphs())
 def test_laplacian_rows_sum_to_zero_and_lb(t):
     lap = t.laplacian()
-    np.testing.assert_allclose(np.asarray(lap.sum(axis=1)).ravel(), 0.0, atol=1e-12)
+    # A degree sums <= 7 weights <= 5 (<= 35): recursive summation errs by <= 6 u * 35
+    # = 2.3e-14, and summing a row of L (8 terms, sum of sizes <= 70) adds <= 7 u * 70
+    # = 5.4e-14.  Dense and sparse sums add in different orders (measured 7e-15 apart).
+    np.testing.assert_allclose(np.asarray(lap.sum(axis=1)).ravel(), 0.0, atol=1e-13)
     a = t.adjacency().toarray()
-    np.testing.assert_allclose(lap.toarray(), np.diag(a.sum(axis=1)) - a, atol=1e-15)
-    np.testing.assert_allclose(t.lb_matrix().toarray(), lap.toarray() + np.diag(t.b),
-                               atol=1e-15)
+    np.testing.assert_allclose(lap.toarray(), np.diag(a.sum(axis=1)) - a, rtol=0, atol=1e-13)
+    # both sides add b_i to the same rounded degree: bit-identical
+    np.testing.assert_array_equal(t.lb_matrix().toarray(), lap.toarray() + np.diag(t.b))
     assert np.all(np.diag(a) == 0)
 
 

@@ -34,8 +34,11 @@ def test_derivatives_match_finite_differences(name):
     p_plus, v_plus, _ = leader.state(t + h)
     p_minus, v_minus, _ = leader.state(t - h)
     _, vel, acc = leader.state(t)
-    np.testing.assert_allclose((p_plus - p_minus) / (2 * h), vel, atol=1e-6)
-    np.testing.assert_allclose((v_plus - v_minus) / (2 * h), acc, atol=1e-6)
+    # Central difference: truncation h^2 |f'''| / 6 <= 1e-8 * 1.45 / 6 = 2.4e-9 (sine_diag,
+    # A w^3 and A w^4 with w = 2 pi / 7), rounding u |p| / h <= 1e-16 * 61 / 1e-4 = 7e-11;
+    # measured 1.7e-9.
+    np.testing.assert_allclose((p_plus - p_minus) / (2 * h), vel, rtol=0, atol=1e-8)
+    np.testing.assert_allclose((v_plus - v_minus) / (2 * h), acc, rtol=0, atol=1e-8)
 
 
 @pytest.mark.parametrize("name", [*SMOOTH, "waypoints"])
@@ -61,14 +64,17 @@ def test_sine_is_the_papers_scenario_2_leader():
     leader = make_leader("sine", start=[0, 0], velocity=[0.2, 0], amplitude=5, period=40)
     t = np.linspace(0, 200, 11)
     pos = leader.position(t)
-    np.testing.assert_allclose(pos[:, 0], 0.2 * t, atol=1e-12)
-    np.testing.assert_allclose(pos[:, 1], 5 * np.sin(2 * np.pi * t / 40), atol=1e-12)
+    # x has no sine term (the normal is (-0, 1)); y may group 2 pi t / 40 differently: a
+    # rounding of the argument (<= u * 10 pi) moves 5 sin by <= 2e-14.
+    np.testing.assert_allclose(pos[:, 0], 0.2 * t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pos[:, 1], 5 * np.sin(2 * np.pi * t / 40), rtol=0, atol=1e-12)
 
 
 def test_sine_offset_is_left_of_travel():
     leader = make_leader("sine", velocity=[0.0, 2.0], amplitude=1.0, period=4.0)
     # quarter period: full amplitude along the left normal of +y, which is -x
-    np.testing.assert_allclose(leader.position(1.0), [-1.0, 2.0], atol=1e-12)
+    # sin(fl(pi/2)) rounds to 1 and cos to 6e-17: a few roundings of numbers <= 2
+    np.testing.assert_allclose(leader.position(1.0), [-1.0, 2.0], rtol=0, atol=1e-15)
 
 
 def test_circle_geometry_and_direction():
@@ -76,12 +82,18 @@ def test_circle_geometry_and_direction():
     t = np.linspace(0, 40, 81)
     pos, vel, acc = c.state(t)
     r = pos - [1, 1]
-    np.testing.assert_allclose(np.hypot(*r.T), 3.0, atol=1e-12)
-    np.testing.assert_allclose(np.hypot(*vel.T), 2 * np.pi * 3 / 20, atol=1e-12)
+    # |pos| <= 4: adding and removing the centre costs <= 2 roundings of 4 (1e-15), the
+    # trigonometry and hypot a few more of 3; rates are a few roundings of their size.
+    np.testing.assert_allclose(np.hypot(*r.T), 3.0, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.hypot(*vel.T), 2 * np.pi * 3 / 20, rtol=0, atol=1e-14)
     assert np.all(r[:, 0] * vel[:, 1] - r[:, 1] * vel[:, 0] > 0)  # counter-clockwise
-    np.testing.assert_allclose(acc, -((2 * np.pi / 20) ** 2) * r, atol=1e-12)
-    np.testing.assert_allclose(c.position(0.0), [1 + 3 * math.cos(0.5), 1 + 3 * math.sin(0.5)])
-    np.testing.assert_allclose(c.position(20.0), c.position(0.0), atol=1e-12)
+    np.testing.assert_allclose(acc, -((2 * np.pi / 20) ** 2) * r, rtol=0, atol=1e-14)
+    # the same formula at the same exact angle 0.5 (numpy's and math's cos may differ by 1 ulp)
+    np.testing.assert_allclose(c.position(0.0), [1 + 3 * math.cos(0.5), 1 + 3 * math.sin(0.5)],
+                               rtol=1e-15)
+    # one period later the angle 0.5 + 2 pi carries the rounding of 2 pi and of the sum
+    # (<= 2e-15 rad), times the radius 3
+    np.testing.assert_allclose(c.position(20.0), c.position(0.0), rtol=0, atol=1e-14)
     cw = make_leader("circle", radius=2, period=10, clockwise=True)
     p, v, _ = cw.state(1.0)
     assert p[0] * v[1] - p[1] * v[0] < 0
@@ -89,31 +101,36 @@ def test_circle_geometry_and_direction():
 
 def test_waypoints_corners_and_end():
     w = make_leader("waypoints", points=[[0, 0], [3, 0], [3, 4]], speed=0.5)
-    assert w.duration == pytest.approx(14.0)
+    # lengths 3 and 4, speed 0.5 and these times are exact binary numbers, so every
+    # position and velocity is exact up to a rounding or two of numbers <= 14
+    assert w.duration == pytest.approx(14.0, rel=1e-15)
     pos, vel, acc = w.state(np.array([-1.0, 0.0, 2.0, 6.0, 8.0, 14.0, 20.0]))
     np.testing.assert_allclose(pos, [[0, 0], [0, 0], [1, 0], [3, 0], [3, 1], [3, 4], [3, 4]],
-                               atol=1e-12)
+                               rtol=0, atol=1e-14)
     # at the corner t = 6 the outgoing segment's velocity holds (right-continuous)
     np.testing.assert_allclose(vel, [[0, 0], [0.5, 0], [0.5, 0], [0, 0.5], [0, 0.5], [0, 0],
-                                     [0, 0]], atol=1e-12)
+                                     [0, 0]], rtol=0, atol=1e-14)
     assert np.all(acc == 0.0)
 
 
 def test_waypoints_loop():
     w = make_leader("waypoints", points=[[0, 0], [2, 0], [2, 2]], speed=1.0, loop=True)
     lap = 4 + math.sqrt(8)
-    assert w.duration == pytest.approx(lap)
+    assert w.duration == pytest.approx(lap, rel=1e-15)  # the same sum, up to one rounding
     t = np.linspace(0.0, 3 * lap, 301)
     pos, vel, _ = w.state(t)
-    np.testing.assert_allclose(w.state(t + lap)[0], pos, atol=1e-9)
-    np.testing.assert_allclose(np.hypot(*vel.T), 1.0, atol=1e-12)
-    np.testing.assert_allclose(w.position(lap - 1e-9), [0, 0], atol=1e-8)
+    # t + lap and the wrap (mod is exact) move the time by <= a few roundings of 4 lap (1e-14 s)
+    # at speed 1; the path is continuous, also across the closing corner
+    np.testing.assert_allclose(w.state(t + lap)[0], pos, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.hypot(*vel.T), 1.0, rtol=0, atol=1e-14)  # unit direction
+    # 1e-9 s before the end, at speed 1: 1e-9 m from the start, 0.71e-9 per coordinate
+    np.testing.assert_allclose(w.position(lap - 1e-9), [0, 0], rtol=0, atol=1e-9)
 
 
 def test_registry_lists_the_scenario_kinds():
     assert set(LEADER_KINDS) == {"static", "line", "sine", "circle", "waypoints"}
     assert np.all(make_leader("static").position(3.0) == 0.0)
-    np.testing.assert_allclose(make_leader("line", velocity=[1, 0]).position(2.0), [2, 0])
+    np.testing.assert_array_equal(make_leader("line", velocity=[1, 0]).position(2.0), [2, 0])
 
 
 @pytest.mark.parametrize(
