@@ -84,7 +84,9 @@ def test_vertex_table_matches_rvo2(rvo2_reference_dir, name):
     np.testing.assert_array_equal(obst.is_convex, [r["is_convex"] for r in ref])
     np.testing.assert_array_equal(obst.is_split, [r["split_vertex"] for r in ref])
     np.testing.assert_array_equal(obst.point, f32([r["point"] for r in ref]))
-    np.testing.assert_allclose(obst.direction, [r["direction"] for r in ref], atol=1e-7, rtol=0)
+    # the table's directions are float32 normalisations (a sum of squares, a sqrt, a division:
+    # <= 3 roundings of u32 = 6e-8 on components <= 1), ours float64
+    np.testing.assert_allclose(obst.direction, [r["direction"] for r in ref], atol=2e-7, rtol=0)
 
 
 def test_random_mix_splits_the_u_bottom_edge(rvo2_reference_dir):
@@ -109,6 +111,7 @@ def test_from_vertex_table_reproduces_table(rvo2_reference_dir, name):
     assert obst.num_vertices == built.num_vertices  # no further splits needed
     for a in ("point", "next", "prev", "is_convex", "is_split"):
         np.testing.assert_array_equal(getattr(obst, a), getattr(built, a))
+    # both normalise the same float32 points in float64: a few roundings of components <= 1
     np.testing.assert_allclose(obst.direction, built.direction, atol=1e-15, rtol=0)
     _check_tree(obst)
 
@@ -245,9 +248,12 @@ def _check_tree(obst: Obstacles):
         v1 = int(obst.tree_vertex[node])
         a, b = pt[v1], pt[int(obst.next[v1])]
         for side, sign in ((obst.tree_left[node], 1.0), (obst.tree_right[node], -1.0)):
+            # An edge joins a side when both its ends are within RVO_EPSILON of it, else it is
+            # cut on the line; later cut points are convex combinations of classified ends.
+            # What is left is rounding of leftOf on coordinates <= 20 m (~4 u 900 = 4e-13).
             for v in subtree(int(side)):
                 for w in (v, int(obst.next[v])):
-                    assert sign * left_of(a, b, pt[w]) >= -RVO_EPSILON * 10
+                    assert sign * left_of(a, b, pt[w]) >= -RVO_EPSILON - 1e-11
 
 
 @settings(max_examples=25)
@@ -268,16 +274,21 @@ def test_tree_structure_and_splits_are_consistent(seed):
         for i in range(k):
             j = obst.next[base + i]
             a, b = poly[i], poly[(i + 1) % k]
-            d_ab = (b - a) / np.hypot(*(b - a))
+            seg = np.hypot(*(b - a))
+            d_ab = (b - a) / seg
             while j >= n_given:
                 p = obst.point[j]
+                # A cut point c + t (d - c) between points of the edge is off the segment only
+                # by the rounding of its coordinates (a few u 20 m ~ 1e-14 m), which leftOf
+                # (= seg * distance from the line) and the position along the edge inherit.
                 off = left_of(tuple(a), tuple(b), tuple(p))
-                assert abs(off) <= 1e-9 * (1 + np.hypot(*(b - a)) ** 2)
-                assert -1e-9 <= np.dot(p - a, b - a) / np.dot(b - a, b - a) <= 1 + 1e-9
+                assert abs(off) <= 1e-12 * seg
+                assert -1e-12 <= np.dot(p - a, b - a) / seg <= seg + 1e-12
                 np.testing.assert_array_equal(obst.direction[j], obst.direction[base + i])
                 j = obst.next[j]
             assert j == base + (i + 1) % k
-            np.testing.assert_allclose(obst.direction[base + i], d_ab, atol=1e-15)
+            # unit vectors, normalised in different orders: a few u
+            np.testing.assert_allclose(obst.direction[base + i], d_ab, rtol=0, atol=1e-15)
         base += k
 
 
@@ -322,9 +333,13 @@ def test_kernel_matches_naive_on_random_worlds(seed, n_agents, data):
         got = kernel_lines(obst, pos, vel, radius, th, ms)
         want = np.array(naive_obstacle_lines(pos, vel, radius, th, ms, obst)).reshape(-1, 4)
         assert got.shape == want.shape
+        # The naive port uses RVO2's formulas in RVO2's order, like the kernel (measured:
+        # bit-identical over 7200 agents); 1e-12 admits a regrouping (~10 u |q|, |q| <= 60).
         np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
         assert np.all(np.isfinite(got))
-        np.testing.assert_allclose(np.hypot(got[:, 2], got[:, 3]), 1.0, atol=1e-12)
+        # edge directions are normalised, legs are (rel leg -+ rel_perp r) / |rel|^2 with
+        # leg^2 = |rel|^2 - r^2: a few u either way (measured 2.2e-16)
+        np.testing.assert_allclose(np.hypot(got[:, 2], got[:, 3]), 1.0, rtol=0, atol=1e-14)
 
 
 @settings(max_examples=40)
@@ -355,10 +370,11 @@ def test_zero_velocity_is_allowed_when_not_colliding(seed):
             continue
         got = kernel_lines(obst, pos, vel, radius, th, ms)
         # violation of line (q, d) at v = 0 is det(d, q - 0) > 0.  In exact arithmetic it is
-        # <= 0; the line points are O(30 m/s) here (distances up to ~30 m over time horizons
-        # >= 0.5 s), so the rounding of det is ~1e-14 and 1e-9 leaves a wide margin.
+        # <= 0 (= 0 on a leg through the origin); the computed q and d carry a few u of |q|
+        # and 1 each, so det is off by <= ~10 u |q| (measured 4.4e-16 with |q| up to 22).
         viol = got[:, 2] * got[:, 1] - got[:, 3] * got[:, 0]
-        assert np.all(viol <= 1e-9), (pos, vel, radius, th, ms, got, viol)
+        bound = 64 * 2.0**-53 * (1.0 + np.hypot(got[:, 0], got[:, 1]))
+        assert np.all(viol <= bound), (pos, vel, radius, th, ms, got, viol)
         checked += 1
     assert checked > 0 or obst.num_vertices > 0
 
@@ -372,6 +388,7 @@ def _both(obst, pos, vel, radius=0.5, th=2.0, ms=1.5):
     got = kernel_lines(obst, pos, vel, radius, th, ms)
     want = np.array(naive_obstacle_lines(pos, vel, radius, th, ms, obst)).reshape(-1, 4)
     assert got.shape == want.shape
+    # the same formulas in the same order; 1e-12 admits a regrouping (~10 u |q|, |q| <= 20)
     np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
     return got
 
@@ -600,4 +617,6 @@ def test_docs_example_runs():
     ns: dict = {}
     exec(compile(code, "docs/obstacles.md", "exec"), ns)
     assert ns["walls"].num_vertices == 16 and int(ns["walls"].is_split.sum()) == 6
-    np.testing.assert_allclose(ns["v"], [[0.0, -0.35], [0.1, 0.0]], atol=1e-12)
+    # (1 - 0.3) / 2 and (0.5 - 0.3) / 2 through the obstacle lines: a few roundings of
+    # intermediates <= 20 m / 2 s
+    np.testing.assert_allclose(ns["v"], [[0.0, -0.35], [0.1, 0.0]], rtol=0, atol=1e-14)

@@ -18,6 +18,7 @@ from test_orca_obstacles import f32, kernel_lines, kernel_neighbors, random_worl
 
 N_WORLDS = 80
 N_AGENTS = 25
+U32 = 2.0**-24  # unit roundoff of float32
 
 
 def _world(seed):
@@ -31,14 +32,25 @@ def _world(seed):
     return obst, sim
 
 
-def _same_up_to_near_ties(ids, dists, ref_ids, rel=1e-6):
-    """ids (with float64 distances) equal ref_ids except for swaps inside near-tie groups."""
+def _float32_dist_sq_error(d, scale):
+    """Bound on the rounding of RVO2's float32 squared distance ``d`` to a segment.
+
+    The foot point ``a + t (b - a)`` is rounded by a few u32 of the coordinates (<= ``scale``),
+    so the offset vector (length sqrt d) is off by <= 4 u32 scale and ``d`` by
+    <= 8 u32 scale sqrt(d), plus its own few relative roundings."""
+    return 8.0 * U32 * scale * np.sqrt(d) + 4.0 * U32 * d
+
+
+def _same_up_to_near_ties(ids, dists, ref_ids, scale):
+    """ids (with float64 squared distances) equal ref_ids except for swaps of neighbours
+    whose distances float32 rounding cannot order."""
     if sorted(ids) != sorted(ref_ids):
         return False
     pos = {v: k for k, v in enumerate(ids)}
     for k, v in enumerate(ref_ids):
         j = pos[v]
-        if j != k and abs(dists[j] - dists[k]) > rel * max(1.0, dists[k]):
+        near = _float32_dist_sq_error(dists[j], scale) + _float32_dist_sq_error(dists[k], scale)
+        if j != k and abs(dists[j] - dists[k]) > 2.0 * near:
             return False
     return True
 
@@ -52,6 +64,11 @@ def test_against_pyrvo(seed):
     nxt = [sim.get_next_obstacle_vertex(i) for i in range(m)]
     prv = [sim.get_prev_obstacle_vertex(i) for i in range(m)]
     assert nxt == obst.next.tolist() and prv == obst.prev.tolist()
+    # given vertices are the same float32 numbers; split points are float32 a + t (b - a):
+    # a few u32 of coordinates <= 20 m, more for shallow cuts (t divides by a difference of
+    # leftOf values); measured 3.1e-6 against this 1.8e-4
+    given = ~obst.is_split
+    np.testing.assert_array_equal(pts[given], obst.point[given])
     np.testing.assert_allclose(pts, obst.point, atol=1e-5 * (1 + np.abs(obst.point).max()))
 
     rng = np.random.default_rng(seed + 1)
@@ -69,13 +86,14 @@ def test_against_pyrvo(seed):
         agents.append((pos, vel, rad, th, ms))
     sim.do_step()
 
+    scale = 15.0 + np.abs(obst.point).max(initial=0.0)
     for a, (pos, vel, rad, th, ms) in enumerate(agents):
         ids, dists = kernel_neighbors(obst, pos, (th * ms + rad) ** 2)
         ref_ids = [
             sim.get_agent_obstacle_neighbor(a, i)
             for i in range(sim.get_agent_num_obstacle_neighbors(a))
         ]
-        assert _same_up_to_near_ties(ids, dists, ref_ids), (a, ids, ref_ids)
+        assert _same_up_to_near_ties(ids, dists, ref_ids, scale), (a, ids, ref_ids)
         if ids != ref_ids:
             continue  # a float32 tie changed the order, and so possibly the lines
         got = kernel_lines(obst, pos, vel, rad, th, ms)
@@ -85,7 +103,9 @@ def test_against_pyrvo(seed):
              for i in range(n)]
         ).reshape(-1, 4)
         assert got.shape == want.shape, (a, got, want)
-        np.testing.assert_allclose(got, want, atol=1e-4, rtol=0)
+        # float32 line points (|q| <= 16 m/s here) and unit directions: a few u32 (6e-8) of
+        # |q| each, 4e-6; measured 1.7e-6 over all 2000 agents
+        np.testing.assert_allclose(got, want, atol=2e-5, rtol=0)
 
 
 def test_new_velocities_with_obstacles_only_match_pyrvo():
@@ -128,5 +148,7 @@ def test_new_velocities_with_obstacles_only_match_pyrvo():
                 free_err.append(err[a])
     free_err = np.array(free_err)
     assert len(free_err) > 900
-    assert free_err.max() <= 1e-4, np.sort(free_err)[-5:]
+    # the LP vertex moves with its lines (float32 rounding, <= 4e-6) over the sine of their
+    # angle; measured 1.4e-6 over 945 rows
+    assert free_err.max() <= 2e-5, np.sort(free_err)[-5:]
     assert n_touch > 0

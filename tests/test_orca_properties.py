@@ -96,8 +96,16 @@ def test_matches_naive(scene):
     want = np.array(naive_compute_velocities(pos, vel, pref, time_step=0.25,
                                              obstacles=obstacles, **params))
     assert np.all(np.isfinite(got))
-    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+    # NAIVE_ATOL: the same operations up to regrouping, so lines differ by a few ulp
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=NAIVE_ATOL)
 
+
+# Kernel against tests/naive.py.  Both follow RVO2's formulas in RVO2's order, up to a
+# regrouping here and there (measured: 92 % of 400 random scenes bit-identical, the rest
+# <= 6.7e-16).  A few ulp of an agent line (|p| <= ~10 m/s) can be amplified by linear
+# program 3's projection of nearly parallel lines, 1 / |det| < 1e5 (RVO2's epsilon):
+# ~4 u 10 1e5 ~ 4e-10 at worst.
+NAIVE_ATOL = 1e-9
 
 _U = 2.0**-53  # unit roundoff of float64
 
@@ -151,9 +159,14 @@ def test_feasible_result_satisfies_every_half_plane(scene):
         assert speed[i] <= params["max_speed"][i] + bound, (i, speed[i], bound)
         fail, _ = naive_lp2(lines, params["max_speed"][i], tuple(pref[i]), False)
         if fail == len(lines):
+            # LP1 puts v on one line at t = num / den clipped to the circle (|t| <= |p| + R);
+            # the violation of any line is then a few roundings of the line points' size
+            # (measured <= 2.5e-16 scale).  (LP1 skips lines within 1e-5 rad of parallel,
+            # which could leave |t| 1e-5 if they also nearly coincide: not met at random.)
             v = tuple(got[i])
             worst = max((violated_by(line, v) for line in lines), default=0.0)
-            assert worst <= 1e-9, (i, worst)
+            scale = max([params["max_speed"][i], 1.0] + [abs(c) for pt, _ in lines for c in pt])
+            assert worst <= 64 * _U * scale, (i, worst, scale)
 
 
 @settings(max_examples=50)
@@ -169,7 +182,9 @@ def test_permuting_agents_permutes_the_result(scene, perm_seed):
     shuffled = compute_velocities(pos[perm], vel[perm], pref[perm], time_step=0.25,
                                   obstacles=obstacles,
                                   **{k: v[perm] for k, v in params.items()})
-    np.testing.assert_allclose(shuffled, base[perm], rtol=0.0, atol=1e-12)
+    # each agent sees the same neighbours in the same (distance) order and does the same
+    # operations: bit-identical
+    np.testing.assert_array_equal(shuffled, base[perm])
 
 
 def test_coincident_agents_and_zero_preferences_are_finite():
@@ -192,7 +207,7 @@ def test_coincident_agents_and_zero_preferences_are_finite():
         pos, vel, pref, time_step=0.1, radius=[0.5] * n, max_speed=[1.0] * n,
         neighbor_dist=[5.0] * n, max_neighbors=[10] * n, time_horizon=[2.0] * n,
         time_horizon_obst=[2.0] * n))
-    np.testing.assert_allclose(out, want, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(out, want, rtol=0.0, atol=NAIVE_ATOL)
 
 
 def test_single_agent_and_no_neighbours_returns_clipped_preference():
@@ -200,6 +215,7 @@ def test_single_agent_and_no_neighbours_returns_clipped_preference():
     out = compute_velocities(np.zeros((1, 2)), np.zeros((1, 2)), pref, time_step=0.25,
                              radius=0.5, max_speed=2.0, neighbor_dist=10.0, max_neighbors=10,
                              time_horizon=5.0, time_horizon_obst=5.0)
+    # (3, 4) / 5 * 2: a rounding or two of components <= 2
     np.testing.assert_allclose(out, [[1.2, 1.6]], rtol=0, atol=1e-15)
     empty = compute_velocities(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
                                time_step=0.25, radius=0.5, max_speed=2.0, neighbor_dist=10.0,
@@ -213,7 +229,8 @@ def test_head_on_pair_is_symmetric_and_avoids():
     out = compute_velocities(p, pref, pref, time_step=0.25, radius=0.5, max_speed=1.0,
                              neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0,
                              time_horizon_obst=5.0)
-    np.testing.assert_allclose(out[0], -out[1], atol=1e-15)
+    # negating every input negates every intermediate exactly (rounding is sign-symmetric)
+    np.testing.assert_array_equal(out[0], -out[1])
     # Relative velocity leaves the collision cone: |y| component grew.
     assert abs(out[0, 1]) > 0.05
 
@@ -299,6 +316,8 @@ def test_choose_cell_size_shrinks_in_dense_crowds():
     rng = np.random.default_rng(0)
     pos = rng.uniform(0.0, 100.0, (20000, 2))  # about 2 agents per unit area
     h = choose_cell_size(pos, np.full(20000, 15.0), np.full(20000, 10, dtype=np.int64))
+    # it aims at pi h^2 (2 / m^2) ~ max_neighbors + 1, h = sqrt(11 / (2 pi)) = 1.3 m (measured
+    # 1.30), far below the median neighbour distance 15 m; a performance choice, so wide bounds
     assert 0.9 < h < 8.0
     sparse = rng.uniform(0.0, 1e4, (200, 2))
     # Sparse (lists will not fill): larger cells, fewer of them to visit.

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from naive import naive_lp2, naive_lp3, naive_orca_lines
 from orcaform.orca import Obstacles, compute_velocities
+from test_orca_properties import NAIVE_ATOL
 
 OBSTACLE_SETS = {
     "none": [],
@@ -68,6 +69,7 @@ def _run_pair(seed, n, dense, obstacle_key, steps=100):
         d = goals - pos
         dist = np.hypot(d[:, 0], d[:, 1])
         speed = params["max_speed"]
+        # (the 1e-12 only guards the division in the branch np.where discards, dist <= speed dt)
         pref = np.where((dist > speed * dt)[:, None],
                         d / np.maximum(dist, 1e-12)[:, None] * speed[:, None], d / dt)
         for i in range(n):
@@ -107,13 +109,18 @@ def _explain_far_rows(suspects, params, dt, obstacles):
         fail, want = naive_lp2(lines, speed, tuple(pref[i]), False)
         if fail < len(lines):
             want = naive_lp3(lines, n_obst, fail, speed, want)
-        np.testing.assert_allclose(ours, want, rtol=0.0, atol=1e-9)
+        # the kernel-vs-naive bound (a few ulp of the lines, amplified < 1e5 by LP3)
+        np.testing.assert_allclose(ours, want, rtol=0.0, atol=NAIVE_ATOL)
 
 
 def _check_float32_rule(err, small=False):
     """The README's float64-vs-float32 rule; ``small`` scenes (a few hundred to a few thousand
     mostly crowded rows) get a count allowance instead of percentages."""
     worst = float(err.max())
+    # Small scenes: the README's 0.2 % of rows above 1e-3, but at least 3 (a single
+    # ill-conditioned contact can take a few rows), and 95 % instead of 99 % at 1e-5 for a few
+    # crowded steps; measured over 80 random scenes: <= 2 rows above 1e-3, >= 98.3 % at 1e-5.
+    # Rows above 1e-3 must also match the float64 naive port (_explain_far_rows).
     if small:
         assert np.sum(err > 1e-3) <= max(3, 0.002 * err.size), worst
         assert np.mean(err <= 1e-5) >= 0.95, worst

@@ -63,12 +63,17 @@ def test_matches_rvo2(rvo2_reference_dir, name):
     rows, new, ref64, ref32 = _replay(rvo2_reference_dir, name)
     assert np.all(np.isfinite(new))
 
-    # RVO2 with float -> double: same semantics, so only rounding may differ.
+    # RVO2 with float -> double, built without FMA: our kernels do the same IEEE operations in
+    # the same order, so the rows are bit-identical (measured: 0 on all 202 400).  An FMA
+    # build would differ by <= 1e-13 (README); only neighbours at exactly equal distance taken
+    # in another order change more, by <= 7.5e-9 in 2 of 202 400 rows (README).
     err64 = np.hypot(*(new - ref64).T)
-    assert np.mean(err64 <= 1e-9) >= 0.999, _worst(rows, err64)
-    assert err64.max() <= 1e-6, _worst(rows, err64)
+    assert np.sum(err64 > 1e-12) <= 2, _worst(rows, err64)
+    assert err64.max() <= 1e-8, _worst(rows, err64)
 
-    # RVO2 itself (float32): the README's rule for a float64 re-implementation.
+    # RVO2 itself (float32): the README's rule for a float64 re-implementation.  As we equal
+    # the double build, these are exactly the README's double-vs-float32 numbers (tightest:
+    # circle_dense, 99.90 % <= 1e-3, 99.23 % <= 1e-5, max 1.1e-2).
     err32 = np.hypot(*(new - ref32).T)
     assert np.mean(err32 <= 1e-3) >= 0.998, _worst(rows, err32)
     assert np.mean(err32 <= 1e-5) >= 0.99, _worst(rows, err32)
