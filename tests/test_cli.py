@@ -43,7 +43,7 @@ def test_run_paper1_writes_everything(tmp_path: Path, capsys):
                                                           [10, 10]])  # fmt: skip
     m = json.loads((out / "metrics.json").read_text())
     assert m["collisions"] == 0 and m["min_clearance"] >= 0
-    assert m["formation_error_max"] < 1e-3
+    assert m["formation_error_max"] < 1e-3  # the paper's claim (test_paper: 7e-14 m measured)
     assert json.loads((out / "scenario.json").read_text())["name"] == "paper-1"
     # same command again: bit-identical trajectory
     first = (out / "trajectory.npz").read_bytes()
@@ -65,8 +65,10 @@ def test_run_overrides_dt_duration_record_every_set(tmp_path: Path, capsys):
             "--record-every", "2", "--set", "agents.radius=0.25", "--no-figures"]  # fmt: skip
     assert main(argv) == 0
     with np.load(out / "trajectory.npz") as z:
+        # step * 0.1: one rounding each
         np.testing.assert_allclose(z["time"], [0, 0.2, 0.4, 0.6, 0.8, 1, 1.2, 1.4, 1.6, 1.8,
-                                               2.0, 2.2, 2.4, 2.6, 2.8, 3.0])  # fmt: skip
+                                               2.0, 2.2, 2.4, 2.6, 2.8, 3.0],
+                                   rtol=1e-15)  # fmt: skip
         np.testing.assert_array_equal(z["radius"], 0.25)
 
 
@@ -88,7 +90,8 @@ def test_check_prints_the_stability_report(capsys):
     assert main(["check", "paper-1", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["ok"] and rep["spanning_tree"] and rep["hurwitz"]
-    assert 0.05 < rep["max_stable_dt"] < 0.2
+    # the Fig. 2 bound worked out by hand in test_stability: 0.12062 s to the quoted 5 decimals
+    assert rep["max_stable_dt"] == pytest.approx(0.12062, abs=5e-6)
     # a time step above the bound is a problem (exit code 1), not a user error
     assert main(["check", "paper-1", "--dt", "0.5"]) == 1
     assert "PROBLEMS" in capsys.readouterr().out

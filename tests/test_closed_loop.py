@@ -34,9 +34,13 @@ def test_simulation_equals_discrete_closed_loop():
     for k in range(1, E.shape[0]):
         pred = a_d @ pred
         worst = max(worst, float(np.abs(pred - E[k]).max()))
-    assert worst < 1e-9
-    # and it is not trivially small: the error starts at 5 m and decays
-    assert np.abs(E[0]).max() == 5.0 and np.abs(E[-1]).max() < 1e-3
+    # Each step the loop and a_d @ pred round differently by a few u of |P| <= 15 m; a_d is
+    # stable, so over 600 steps the gaps at most add up: <= 600 * 4 u * 15 ~ 4e-12 (measured
+    # 8.7e-15).
+    assert worst < 1e-11
+    # and it is not trivially small: the error starts at 5 m and decays at 0.44 1/s, to
+    # ~5 e^(-0.44 * 30) ~ 1e-5 m (measured 9.5e-6)
+    assert np.abs(E[0]).max() == 5.0 and np.abs(E[-1]).max() < 1e-4
 
 
 def test_discrete_loop_holds_across_a_formation_change():
@@ -48,7 +52,8 @@ def test_discrete_loop_holds_across_a_formation_change():
     pred = E[k_c].copy()
     for _ in range(k_c + 1, E.shape[0]):
         pred = a_d @ pred
-    assert np.abs(pred - E[-1]).max() < 1e-9
+    # as above, over 300 steps (measured 1.7e-15)
+    assert np.abs(pred - E[-1]).max() < 1e-11
     assert np.abs(E[k_c]).max() > 9.9  # the change made a 10 m jump in the error
 
 
@@ -64,9 +69,12 @@ def _continuous_gap(dt: float) -> float:
 
 def test_simulation_approaches_the_continuous_solution_at_first_order():
     gaps = [_continuous_gap(dt) for dt in (0.04, 0.02, 0.01)]
-    assert gaps[0] < 0.5  # same dynamics, not merely both decaying
+    # gap = C dt + D dt^2 with C = 1.4 m/s (0.057 m at dt = 0.04, against a 5 m start): the
+    # same dynamics, not merely both decaying
+    assert gaps[0] < 0.1
+    # halving dt halves the gap: ratio 2 + (D / C) dt, measured 1.984 and 1.992 (D / C = -0.4)
     for coarse, fine in zip(gaps, gaps[1:]):
-        assert 1.7 < coarse / fine < 2.3  # halving dt halves the gap: O(dt)
+        assert 1.9 < coarse / fine < 2.1
 
 
 def test_sine_leader_tracking_error_is_first_order_in_dt():
@@ -77,4 +85,5 @@ def test_sine_leader_tracking_error_is_first_order_in_dt():
                                        "collision_avoidance.enabled": False})  # fmt: skip
         res = Simulation(sc).run()
         ends.append(float(np.abs(res.formation_error[-400:]).max()))
-    assert 1.7 < ends[0] / ends[1] < 2.3
+    # O(dt) with a small dt^2 term, as above (measured ratio 1.9989)
+    assert 1.9 < ends[0] / ends[1] < 2.1

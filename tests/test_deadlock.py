@@ -48,10 +48,12 @@ def test_circle32_rollout_follows_rvo2_and_freezes(circle32):
     n = meta["num_agents"]
     last = int(ref[:, 0].max())
     ref_pos = ref[ref[:, 0] == last][:, 2:4]
-    # our row `last` is the state before the (last+1)-th step, as the reference's
-    assert np.abs(res.positions[last] - ref_pos).max() < 1e-2
+    # our row `last` is the state before the (last+1)-th step, as the reference's.  RVO2's
+    # double build stays within 2.2e-3 of this float32 trajectory over all 1000 steps (README);
+    # ours within 1.6e-3 (1.1e-4 at the last step).
+    assert np.abs(res.positions[last] - ref_pos).max() < 3e-3
     speeds = np.hypot(*res.velocities[-1].T)
-    assert speeds.max() < 1e-2  # frozen
+    assert speeds.max() < 1e-2  # frozen: 1 % of the preferred speed (measured 5e-4 m/s)
     goals = np.array([a["goal"] for a in meta["agents"]])
     assert np.hypot(*(res.positions[-1] - goals).T).min() > 100.0  # far from every goal
     assert res.positions.shape[1] == n
@@ -65,4 +67,4 @@ def test_circle32_deadlock_is_reported_with_agents_and_time(circle32):
     assert m["deadlock_unresolved_agents"] == m["deadlock_agents"]  # still stuck at the end
     # the agents meet at about step 600 (t = 150 s) and freeze afterwards
     assert 150.0 < m["deadlock_first_time"] < meta["steps"] * meta["time_step"]
-    assert m["collisions"] == 0 and m["min_clearance"] >= 0.0
+    assert m["collisions"] == 0 and m["min_clearance"] >= 0.0  # a jam, not a pile-up

@@ -64,10 +64,11 @@ def test_sine_is_the_papers_scenario_2_leader():
     leader = make_leader("sine", start=[0, 0], velocity=[0.2, 0], amplitude=5, period=40)
     t = np.linspace(0, 200, 11)
     pos = leader.position(t)
-    # x has no sine term (the normal is (-0, 1)); y may group 2 pi t / 40 differently: a
-    # rounding of the argument (<= u * 10 pi) moves 5 sin by <= 2e-14.
-    np.testing.assert_allclose(pos[:, 0], 0.2 * t, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(pos[:, 1], 5 * np.sin(2 * np.pi * t / 40), rtol=0, atol=1e-12)
+    # x: the normal is (-0, 1), so the sine adds 5 |n_x| <= 3e-16 even if n came from an angle;
+    # y may group 2 pi t / 40 differently: a rounding of the argument (<= u 10 pi) moves 5 sin
+    # by <= 2e-14
+    np.testing.assert_allclose(pos[:, 0], 0.2 * t, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(pos[:, 1], 5 * np.sin(2 * np.pi * t / 40), rtol=0, atol=1e-13)
 
 
 def test_sine_offset_is_left_of_travel():

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from orcaform.config import RVO_EPSILON
 from orcaform.metrics import compute_metrics, obstacle_clearance, pair_clearance
 from orcaform.scenario import load_scenario
 from orcaform.simulation import Simulation, SimulationResult
@@ -77,12 +78,14 @@ def test_pair_clearance_matches_naive(pos, r):
     radius = np.linspace(r, 2 * r, pos.shape[1])
     mins, pairs, counts = pair_clearance(pos, radius)
     ref_min, ref_counts = naive_pair_clearance(pos, radius)
-    np.testing.assert_allclose(mins, ref_min, rtol=0, atol=1e-12)
+    # sqrt(dx^2 + dy^2) against math.dist, distances <= 28 m, radii <= 4 m: a few roundings
+    # of 30, <= 2e-14 (measured 1.8e-15)
+    np.testing.assert_allclose(mins, ref_min, rtol=0, atol=1e-13)
     np.testing.assert_array_equal(counts, ref_counts)
     for t in range(pos.shape[0]):
         i, j = pairs[t]
         c = math.dist(pos[t, i], pos[t, j]) - radius[i] - radius[j]
-        assert abs(c - mins[t]) < 1e-12
+        assert abs(c - mins[t]) < 1e-13
 
 
 SQUARE = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])  # counter-clockwise
@@ -100,15 +103,19 @@ def test_obstacle_clearance_matches_naive(pos):
     radius = np.full(pos.shape[1], 0.25)
     got = obstacle_clearance(pos, radius, polys)
     ref = naive_obstacle_clearance(pos, radius, polys)
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    # the same segment distance (coordinates <= 11 m): a few roundings of 20, <= 1e-14; the
+    # two inside tests can only disagree on an edge, where the distance is 0 either way
+    # (measured 8.9e-16)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
 
 
 def test_obstacle_clearance_signs_by_hand():
     pos = np.array([[[2.0, 2.0], [2.0, 5.0], [-5.0, -7.5], [-5.0, -5.0], [20.0, 0.0]]])
     got = obstacle_clearance(pos, np.zeros(5), [SQUARE, U_SHAPE, ROOM])
     # inside the square (2 from every side) / 1 above it / inside the U's bottom bar /
-    # in the U's notch (2 from its sides) / outside the room, 11 beyond its wall
-    np.testing.assert_allclose(got[0], [-2.0, 1.0, -0.5, 2.0, -11.0])
+    # in the U's notch (2 from its sides) / outside the room, 11 beyond its wall;
+    # axis-aligned edges and binary coordinates: exact
+    np.testing.assert_array_equal(got[0], [-2.0, 1.0, -0.5, 2.0, -11.0])
     assert np.all(obstacle_clearance(pos, np.zeros(5), []) == np.inf)
 
 
@@ -257,6 +264,11 @@ def test_metrics_tolerances_from_the_scenario_table():
 def test_obstacle_metrics_on_blocks():
     res = Simulation(load_scenario("blocks", {"duration": 30.0})).run()
     m = compute_metrics(res)
-    assert m["min_obstacle_clearance"] is not None and m["min_obstacle_clearance"] > -1e-6
+    # Obstacle lines stay hard (also in linear program 3), and a velocity outside the
+    # obstacle's cone for time_horizon_obst >= dt keeps out for the step; RVO2 skips an edge
+    # already covered to within RVO_EPSILON (m/s), which can cost RVO_EPSILON * dt (2.5e-6 m)
+    # in a step.  Measured: +0.067 m.
+    assert m["min_obstacle_clearance"] is not None
+    assert m["min_obstacle_clearance"] > -RVO_EPSILON * res.dt
     assert m["obstacle_collisions"] == 0
     assert 1 <= m["min_obstacle_clearance_agent"] <= 100

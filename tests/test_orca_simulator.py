@@ -37,7 +37,8 @@ def test_step_is_compute_velocities_then_update():
         pos = pos + vel * 0.2
         assert np.array_equal(sim.velocities, vel)
         assert np.array_equal(sim.positions, pos)
-    assert sim.global_time == pytest.approx(6.0)
+    # 30 additions of 0.2 (RVO2 accumulates too): <= 30 roundings of <= 6, 2e-14
+    assert sim.global_time == pytest.approx(6.0, rel=1e-14)
     assert sim.num_agents == n
     assert np.array_equal(sim.agent_params()["radius"], radius)
 
@@ -63,7 +64,8 @@ def test_set_pref_velocity_one_agent_and_views_are_read_only():
     with pytest.raises(ValueError):
         sim.positions[0, 0] = 1.0
     sim.step()
-    np.testing.assert_allclose(sim.positions[1], [100.05, 0.025])
+    # free agents keep their preferred velocity exactly; p + v dt rounds once or twice
+    np.testing.assert_allclose(sim.positions[1], [100.05, 0.025], rtol=1e-15)
     # Many agents: the state arrays grow.
     for x in range(40):
         sim.add_agent((0.0, 5.0 + 3.0 * x))

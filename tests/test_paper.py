@@ -25,9 +25,12 @@ def _run(name: str, avoidance: bool):
 
 def test_paper1_with_orca_forms_swaps_and_never_overlaps():
     res, m = _run("paper-1", True)
+    # claim (iii) on this deterministic run: no overlap at all (closest 2.5e-3 m)
     assert m["min_clearance"] >= 0.0 and m["collisions"] == 0
     # the closest approach is the crowded diagonal swap after t = 100 s
     assert 100.0 < m["min_clearance_time"] < 120.0
+    # the paper's formation claim, 1e-3 m; a line leader leaves no O(dt) residual, so both
+    # errors decay to rounding (measured 3e-14 and 7e-14 m)
     assert m["formation_error_max_before_change"] < 1e-3
     assert m["formation_error_max"] < 1e-3
     s_start, s_swap = m["settle_times"]
@@ -44,7 +47,8 @@ def test_paper1_without_avoidance_collides():
     _, m = _run("paper-1", False)
     assert m["min_clearance"] < 0.0 and m["collisions"] > 0
     assert m["first_collision_time"] > 100.0  # at the swap
-    # the formation itself still works: pure formation control converges
+    # the formation itself still works: pure formation control converges (the 1e-3 m claim;
+    # measured 7e-14 m)
     assert m["formation_error_max_before_change"] < 1e-3 and m["formation_error_max"] < 1e-3
 
 
@@ -58,12 +62,15 @@ def _sine_residual_bound(sc) -> float:
 
 def test_paper2_with_orca_crosses_at_the_start_without_overlap():
     res, m = _run("paper-2", True)
+    # claim (iii) on this deterministic run (closest 9.4e-6 m)
     assert m["min_clearance"] >= 0.0 and m["collisions"] == 0
     assert m["min_clearance_time"] < 30.0  # the diagonal crossing while forming
     assert m["settle_time"] is not None and m["settle_time"] < 60.0
     bound = _sine_residual_bound(res.scenario)
     late = np.hypot(*np.moveaxis(res.formation_error[res.time > 100.0], -1, 0))
-    assert late.max() < 1.1 * bound  # tracking: only the O(dt) residual remains
+    # tracking: only the O(dt) residual remains; `bound` is its leading term, the O(dt^2) rest
+    # is ~(k2 / k1) dt smaller (measured late.max() = 0.98 bound)
+    assert late.max() < 1.1 * bound
     assert m["formation_error_max"] < 1.1 * bound
     # the claim, at the shipped step: below 1e-3 m at the end and throughout t > 100 s
     assert m["formation_error_max"] < 1e-3 and late.max() < 1e-3

@@ -44,16 +44,20 @@ def test_paper1_matches_the_decisions():
     np.testing.assert_array_equal(h0, [[-5, -5], [5, -5], [-5, 5], [5, 5]])
     np.testing.assert_array_equal(h1, h0[[3, 2, 1, 0]])  # 1<->4, 2<->3
     pos, vel, _ = sc.leader_trajectory().state(np.array([0.0, 10.0]))
-    np.testing.assert_allclose(pos, [[0, 0], [2, 0]])
-    np.testing.assert_allclose(vel, [[0.2, 0], [0.2, 0]])
+    # start + velocity t with t = 0, 10: exact up to the rounding of 0.2 * 10
+    np.testing.assert_allclose(pos, [[0, 0], [2, 0]], rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(vel, [[0.2, 0], [0.2, 0]])
 
 
 def test_paper2_sine_leader_and_diagonal_targets():
     sc = load_scenario("paper-2")
     t = np.linspace(0, 200, 41)
     pos, _, _ = sc.leader_trajectory().state(t)
-    np.testing.assert_allclose(pos[:, 0], 0.2 * t, atol=1e-12)
-    np.testing.assert_allclose(pos[:, 1], 5 * np.sin(2 * np.pi * t / 40), atol=1e-12)
+    # x: the normal is (-0, 1), so the sine adds 5 |n_x| <= 3e-16 even if n came from an angle;
+    # y may group 2 pi t / 40 differently: a rounding of the argument (<= u 10 pi) moves 5 sin
+    # by <= 2e-14
+    np.testing.assert_allclose(pos[:, 0], 0.2 * t, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(pos[:, 1], 5 * np.sin(2 * np.pi * t / 40), rtol=0, atol=1e-13)
     # each follower's slot is diagonally across from its start (relative to the leader at 0)
     np.testing.assert_array_equal(sc.formation.offsets, -0.5 * sc.agents.positions)
     assert sc.formation.changes == ()

@@ -33,6 +33,9 @@ def test_every_builtin_runs(name):
     np.testing.assert_array_equal(res.positions[0], sc.agents.positions)
     assert np.all(np.isfinite(res.positions))
     speed = np.hypot(res.velocities[..., 0], res.velocities[..., 1])
+    # ORCA exceeds max_speed only by the LP's rounding, 16 u (|p| + R)^2 / R (see
+    # test_orca_properties.speed_rounding_bound): 1e-9 R covers line points |p| up to ~700 R
+    # (measured here: no speed above max_speed at all)
     assert np.all(speed <= sc.agents.max_speed * (1 + 1e-9))
     m = res.metrics()
     assert m["n_agents"] == n and m["n_steps"] == sc.n_steps
@@ -72,7 +75,7 @@ def test_offsets_switch_at_the_change_step():
     np.testing.assert_array_equal(res.offsets[k - 1], sc.formation.offsets)
     np.testing.assert_array_equal(res.offsets[k], sc.formation.changes[0][1])
     np.testing.assert_array_equal(res.change_times, [100.0])
-    assert res.time[k] == pytest.approx(100.0)
+    assert res.time[k] == pytest.approx(100.0, rel=1e-15)  # k * dt: one rounding
 
 
 def test_change_after_the_end_is_dropped():
@@ -129,6 +132,7 @@ def test_goal_scenario_preferred_velocity_rule():
     res = Simulation(sc).run()
     g = sc.agents.goals - sc.agents.positions
     expect = g / np.hypot(g[:, 0], g[:, 1])[:, None]  # unit preferred speed (Circle.cc)
+    # unit vectors normalised in perhaps another order: a rounding or two of components <= 1
     np.testing.assert_allclose(res.pref_velocities[0], expect, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(res.leader_position, 0.0)
 
@@ -141,20 +145,21 @@ def test_clamp_speed_properties(vels, vmax):
     v = np.array(vels, dtype=np.float64)
     out = clamp_speed(v, np.full(len(v), vmax))
     speed = np.hypot(out[:, 0], out[:, 1])
-    assert np.all(speed <= vmax * (1 + 1e-12))
+    # v * fl(vmax / |v|): hypot, division, product and the hypot above round once each, 4 u
+    assert np.all(speed <= vmax * (1 + 1e-15))
     slow = np.hypot(v[:, 0], v[:, 1]) <= vmax
     np.testing.assert_array_equal(out[slow], v[slow])
     fast = ~slow
-    # direction kept
+    # direction kept: both sides are v vmax up to ~4 u relative, |v vmax| <= 5 * 4
     np.testing.assert_allclose(out[fast] * np.hypot(*v[fast].T)[:, None],
-                               v[fast] * speed[fast][:, None], atol=1e-12)  # fmt: skip
+                               v[fast] * speed[fast][:, None], rtol=0, atol=1e-13)  # fmt: skip
 
 
 def test_goal_velocities_arrive_in_one_step_when_close():
     p = np.array([[0.0, 0.0], [0.0, 0.0]])
     goals = np.array([[10.0, 0.0], [0.1, 0.0]])
     v = goal_velocities(p, goals, np.array([2.0, 2.0]), 0.25)
-    np.testing.assert_allclose(v, [[2.0, 0.0], [0.4, 0.0]])
+    np.testing.assert_allclose(v, [[2.0, 0.0], [0.4, 0.0]], rtol=1e-15)  # 0.1 / 0.25: a rounding
 
 
 def test_result_plot_rejects_unknown_kind():

@@ -248,7 +248,8 @@ def test_discrete_converges_to_continuous_at_first_order():
         e = _iterate(t, K1, K2, dt, steps, np.random.default_rng(9))
         errs.append(np.linalg.norm(e[-1] - sla.expm(m * horizon) @ e[0]))
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
-    assert np.all((ratios > 1.8) & (ratios < 2.2)), ratios
+    # first order: 2 + O(dt), measured 1.984, 1.992, 1.996
+    assert np.all((ratios > 1.9) & (ratios < 2.1)), ratios
 
 
 # --------------------------------------------------------------------------- the dt bound

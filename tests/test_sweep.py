@@ -276,7 +276,9 @@ def test_distribution_draws_stay_in_bounds(lo, width, kind, seed):
     rng = np.random.default_rng(seed)
     for _ in range(20):
         x = d.draw(rng)
-        slack = 1e-9 * (1.0 + abs(lo) + width)  # loguniform goes through exp(log(.))
+        # uniform: lo + width U rounds by <= 2 u (|lo| + width); loguniform: exp of a point
+        # between log(lo) and log(hi), rounded by u |log| <= 7 u each, i.e. <= 8 u relative
+        slack = 16 * 2.0**-53 * (1.0 + abs(lo) + width)
         assert lo - slack <= x <= lo + width + slack
         assert isinstance(x, int if kind == "integers" else float)
 
@@ -297,7 +299,8 @@ def test_sampled_positions_respect_region_and_spacing(n, spacing, seed, region):
     if region == "box":
         assert np.all(pos >= [-10, -5]) and np.all(pos <= [10, 5])
     else:
-        assert np.all(np.hypot(pos[:, 0] - 1.0, pos[:, 1] + 2.0) <= 8.0 + 1e-12)
+        # c + rho (cos, sin) and back: a few roundings of |p| <= 11 and of rho <= 8
+        assert np.all(np.hypot(pos[:, 0] - 1.0, pos[:, 1] + 2.0) <= 8.0 + 1e-14)
     d = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
     assert np.all(d[~np.eye(n, dtype=bool)] >= spacing)
     again = sampler.sample(n, np.random.default_rng(seed))
@@ -408,16 +411,19 @@ def test_reference_table_and_summary(reference, tmp_path):
     # the summary, recomputed by hand from the fake runner's known answers
     s = outcome.summary.set_index("agents.time_horizon")
     assert s.loc[1.0, "runs"] == 6 and s.loc[1.0, "failed"] == 0 and s.loc[2.0, "failed"] == 1
-    assert s.loc[1.0, "collision_rate"] == pytest.approx(2 / 6)  # seeds 0 and 3
-    assert s.loc[2.0, "collision_rate"] == pytest.approx(1 / 5)  # seed 3 failed
-    assert s.loc[1.0, "deadlock_rate"] == pytest.approx(2 / 6)  # seeds 1 and 5
-    assert s.loc[2.0, "settled_rate"] == pytest.approx(4 / 5)  # seed 5 never settles
+    # rates are counts over runs: the same single rounding
+    assert s.loc[1.0, "collision_rate"] == pytest.approx(2 / 6, rel=1e-15)  # seeds 0 and 3
+    assert s.loc[2.0, "collision_rate"] == pytest.approx(1 / 5, rel=1e-15)  # seed 3 failed
+    assert s.loc[1.0, "deadlock_rate"] == pytest.approx(2 / 6, rel=1e-15)  # seeds 1 and 5
+    assert s.loc[2.0, "settled_rate"] == pytest.approx(4 / 5, rel=1e-15)  # seed 5 never settles
     k1 = table.set_index(["grid_index", "seed"])["control.k1"]
     for gi, th in ((0, 1.0), (1, 2.0)):
         ok = [sd for sd in range(5) if not (th == 2.0 and sd == 3)]
         settle = np.array([th * k1[gi, sd] for sd in ok])
         for q in (10, 50, 90):
-            assert s.loc[th, f"settle_time_q{q}"] == pytest.approx(np.quantile(settle, q / 100))
+            # the same linear interpolation of the same values: a rounding or two
+            assert s.loc[th, f"settle_time_q{q}"] == pytest.approx(np.quantile(settle, q / 100),
+                                                                   rel=1e-14)
     summary_csv = pd.read_csv(outcome.out_dir / "summary.csv")
     assert len(summary_csv) == 2
 

@@ -27,7 +27,7 @@ def _nontrivial_png(path: Path) -> np.ndarray:
     gray = img[..., :3].mean(axis=2)
     # a real drawing: many distinct shades, a fair share of non-white pixels, some colour
     assert len(np.unique((gray * 255).astype(int))) > 50
-    assert 0.02 < (gray < 0.95).mean() < 0.9
+    assert 0.02 < (gray < 0.95).mean() < 0.9  # neither blank nor a solid fill
     assert np.abs(img[..., 0] - img[..., 2]).max() > 0.3
     return img
 
@@ -66,7 +66,8 @@ def test_errors_figure(tmp_path: Path):
     np.testing.assert_array_equal(ey["agent 1"].get_ydata(), res.formation_error[:, 0, 1])
     # the formation change is marked on every panel
     size = next(ln for ln in ax_norm.get_lines() if ln.get_label() == "max over agents")
-    np.testing.assert_allclose(size.get_ydata()[0], np.hypot(5, 5))
+    # the start error is (5, 5) m exactly (binary start, slot and leader): one hypot
+    np.testing.assert_allclose(size.get_ydata()[0], np.hypot(5, 5), rtol=1e-15)
     for ax in (ax_x, ax_y, ax_norm, ax_c):
         assert any(np.all(np.asarray(ln.get_xdata()) == 100.0) for ln in ax.get_lines())
     clearance = next(ln for ln in ax_c.get_lines() if ln.get_label() == "min pairwise clearance")
