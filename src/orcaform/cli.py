@@ -4,6 +4,7 @@
 ``orcaform check SCENARIO``  stability report of the scenario's graph, gains and dt
 ``orcaform list``            the built-in scenarios
 ``orcaform sweep SWEEP``     a parameter sweep on Dask (``orcaform.sweep``)
+``orcaform view DIR``        write DIR/viewer.html (``orcaform.viewer``) and open it
 
 Every user mistake (unknown scenario, malformed file, bad value, graph without spanning
 tree, bad option) is one line on stderr and exit code 2, never a traceback -- except that
@@ -62,13 +63,16 @@ def _build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="simulate a scenario and write its outputs",
                        description="Simulate a scenario; write trajectory.npz, metrics.json, "
-                       "trajectories.png and errors.png (and an animation with --animate).")
+                       "trajectories.png and errors.png (and an animation with --animate, the "
+                       "interactive viewer.html with --html).")
     r.add_argument("scenario", metavar="SCENARIO", help="built-in name (orcaform list) or a "
                    ".toml file")  # fmt: skip
     r.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME)")
     r.add_argument("--no-avoidance", action="store_true",
                    help="switch ORCA off: pure formation control (v_new = v_pref)")
     r.add_argument("--animate", action="store_true", help="also write animation.gif")
+    r.add_argument("--html", action="store_true", help="also write viewer.html, the "
+                   "interactive viewer (orcaform view)")  # fmt: skip
     r.add_argument("--dt", type=float, metavar="S", help="override the time step (s)")
     r.add_argument("--duration", type=float, metavar="S", help="override the duration (s)")
     r.add_argument("--seed", type=int, metavar="N", help="override the seed")
@@ -106,6 +110,15 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--retry-errors", action="store_true",
                    help="run again the runs that failed last time (default: keep their rows)")
     s.set_defaults(handler=_cmd_sweep)
+
+    v = sub.add_parser("view", help="write a run folder's interactive viewer and open it",
+                       description="Write DIR/viewer.html, one self-contained offline page "
+                       "(the run's data and code inlined), for a folder written by "
+                       "`orcaform run`, and open it in the default browser.")
+    v.add_argument("dir", metavar="DIR", help="run folder (the --out of orcaform run)")
+    v.add_argument("--no-open", action="store_true", help="only write the file and print its "
+                   "path")  # fmt: skip
+    v.set_defaults(handler=_cmd_view)
     return p
 
 
@@ -150,6 +163,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return int(cli_sweep(args))
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .viewer import open_in_browser, write_viewer
+
+    path = write_viewer(args.dir)
+    print(path)
+    if not args.no_open and not open_in_browser(path):
+        print(f"orcaform: no browser to open; open {path} yourself", file=sys.stderr)
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .io import atomic_savefig, atomic_write_text
     from .metrics import compute_metrics
@@ -163,6 +186,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             overrides[key] = value
     if args.no_avoidance:
         overrides["collision_avoidance.enabled"] = False
+        overrides["collision_avoidance.method"] = "none"
     sc = load_scenario(args.scenario, overrides or None)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     if out.exists() and not out.is_dir():
@@ -196,10 +220,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         written.append(atomic_savefig(fig, out / "trajectories.png", dpi=120))
         fig = viz.plot_errors(result)
         written.append(atomic_savefig(fig, out / "errors.png", dpi=120))
+        if sc.agents.max_accel is not None:
+            fig = viz.plot_acceleration(result)
+            written.append(atomic_savefig(fig, out / "acceleration.png", dpi=120))
     if args.animate:
         from . import viz
 
         written.append(viz.animate(result, out / "animation.gif"))
+    if args.html:
+        from .viewer import write_viewer
+
+        written.append(write_viewer(out))
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
@@ -228,7 +259,8 @@ def _g(x: float | None, unit: str = "", fmt: str = ".4g") -> str:
 
 def format_summary(m: dict[str, Any]) -> str:
     """The short table ``orcaform run`` prints, from a metrics dict."""
-    ca = "ORCA on" if m["collision_avoidance"] else "collision avoidance OFF"
+    method = m.get("avoidance_method", "orca" if m["collision_avoidance"] else "none")
+    ca = {"orca": "ORCA on", "avo": "AVO on"}.get(method, "collision avoidance OFF")
     rows = [
         ("min clearance", _g(m["min_clearance"], " m", ".4g")
          + ("  (no overlap)" if (m["min_clearance"] or 0) >= 0 else "  (OVERLAP)")),
@@ -250,6 +282,13 @@ def format_summary(m: dict[str, Any]) -> str:
                  f"mean {m['path_length_mean']:.4g} m"))  # fmt: skip
     rows.append(("peak speed / accel", f"{m['peak_speed']:.4g} m/s, "
                  f"{m['peak_acceleration']:.4g} m/s^2"))  # fmt: skip
+    if m.get("max_accel") is not None:
+        share = m["saturated_step_share"]
+        rows.append(("max_accel", f"{m['max_accel']:g} m/s^2; u saturated in "
+                     + ("-" if share is None else f"{100 * share:.3g} %") + " of steps"))
+        if method == "orca":
+            rows.append(("NOTE", "ORCA ignores max_accel: it may change a velocity by any "
+                         "amount within a step (use collision_avoidance.method = 'avo')"))
     if m["deadlock"]:
         agents = m["deadlock_agents"]
         shown = ", ".join(map(str, agents[:10])) + (" ..." if len(agents) > 10 else "")

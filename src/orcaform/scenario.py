@@ -58,13 +58,17 @@ _TOP_KEYS = {
 }  # fmt: skip
 _AGENT_KEYS = {
     "positions", "velocities", "radius", "max_speed", "neighbor_dist", "max_neighbors",
-    "time_horizon", "time_horizon_obst", "goals", "pref_speed", "pref_noise",
+    "time_horizon", "time_horizon_obst", "goals", "pref_speed", "pref_noise", "max_accel",
+    "accel_interval", "goal_rule",
 }  # fmt: skip
+#: ``[collision_avoidance] method``: ORCA (RVO2), AVO (AVO2, needs ``agents.max_accel``), none.
+AVOIDANCE_METHODS = ("orca", "avo", "none")
 _LEADER_KEYS = {
     "static": {"start"},
     "line": {"start", "velocity"},
     "sine": {"start", "velocity", "amplitude", "period", "phase"},
     "circle": {"center", "radius", "period", "phase", "clockwise"},
+    "helix": {"center", "radius", "period", "climb", "phase", "clockwise"},
     "waypoints": {"points", "speed", "loop"},
 }
 _LEADER_REQUIRED = {
@@ -72,6 +76,7 @@ _LEADER_REQUIRED = {
     "line": {"velocity"},
     "sine": {"velocity", "amplitude", "period"},
     "circle": {"radius", "period"},
+    "helix": {"radius", "period"},
     "waypoints": {"points", "speed"},
 }
 
@@ -97,6 +102,13 @@ class AgentSpec:
     pref_noise : float
         Magnitude bound (m/s) of a random perturbation added to every preferred velocity
         each step (RVO2's Blocks example uses 1e-4 to break symmetric deadlocks); 0 = none.
+    max_accel : ndarray, shape (n,), or None
+        Acceleration limits (m/s²); ``None`` = unbounded (the first-order behaviour).
+    accel_interval : ndarray, shape (n,), or None
+        AVO's acceleration intervals (s); ``None`` = the time step.
+    goal_rule : str
+        Goal scenarios: ``"arrive"`` (orcaform's rule, see ``simulation.goal_velocities``) or
+        ``"circle"`` (RVO2's and AVO2's Circle.cc: unit direction, ``g`` itself within 1 m).
     """
 
     positions: np.ndarray
@@ -110,6 +122,9 @@ class AgentSpec:
     goals: np.ndarray | None = None
     pref_speed: np.ndarray | None = None
     pref_noise: float = 0.0
+    max_accel: np.ndarray | None = None
+    accel_interval: np.ndarray | None = None
+    goal_rule: str = "arrive"
 
     @property
     def n(self) -> int:
@@ -138,10 +153,12 @@ class LeaderSpec:
 
 @dataclass(frozen=True)
 class FormationSpec:
-    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``."""
+    """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``;
+    ``transitions[c]`` is the blend time (s) of change c (0 = instant)."""
 
     offsets: np.ndarray
     changes: tuple[tuple[float, np.ndarray], ...] = ()
+    transitions: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -177,13 +194,19 @@ class Scenario:
     formation : FormationSpec or None
     collision_avoidance : bool
         ``False`` gives pure formation control (``v_new = v_pref``).
+    avoidance_method : str
+        ``"orca"``, ``"avo"`` or ``"none"`` (``collision_avoidance`` is False exactly for
+        ``"none"``).
     obstacles : tuple of ndarray (k, 2)
-        Obstacle polygons (counter-clockwise = solid).
+        Obstacle polygons (counter-clockwise = solid); 2-D scenarios only (else empty).
     metrics : MetricsSpec
     source : str
         Where the scenario came from (file path or ``builtin:NAME``).
     raw : dict
         The validated TOML content after overrides (JSON-able), for provenance.
+    solids : tuple of orcaform.solids.Sphere / Box
+        The obstacles of a 3-D scenario (``center`` + ``radius`` or ``min`` + ``max``); empty
+        in 2-D.
     """
 
     name: str
@@ -203,6 +226,13 @@ class Scenario:
     metrics: MetricsSpec
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    avoidance_method: str = "orca"
+    solids: tuple[Any, ...] = ()
+
+    @property
+    def dim(self) -> int:
+        """2 for a planar scenario, 3 when ``agents.positions`` are ``[x, y, z]`` points."""
+        return int(self.agents.positions.shape[1])
 
     # ---------------------------------------------------------------- derived quantities
     @property
@@ -366,6 +396,9 @@ class _Checker:
 
     def __init__(self, source: str):
         self.source = source
+        # 2 or 3 once agents.positions are read (their first point decides); every other
+        # point-valued key must then agree
+        self.dim: int | None = None
 
     def fail(self, key: str, value: Any, expected: str) -> ScenarioError:
         shown = repr(value)
@@ -421,28 +454,37 @@ class _Checker:
         return value
 
     def point(self, key: str, value: Any) -> np.ndarray:
-        if (
-            not isinstance(value, list | tuple)
-            or len(value) != 2
-            or not all(_is_finite_number(v) for v in value)
-        ):
-            raise self.fail(key, value, "a point [x, y] of two finite numbers")
+        dim = self.dim
+        ok = isinstance(value, list | tuple) and all(_is_finite_number(v) for v in value)
+        if dim is None:
+            if not ok or len(value) not in (2, 3):
+                raise self.fail(key, value, "a point [x, y] or [x, y, z] of finite numbers")
+        elif not ok or len(value) != dim:
+            what = ("a point [x, y] of two finite numbers" if dim == 2
+                    else "a point [x, y, z] of three finite numbers")  # fmt: skip
+            if isinstance(value, list | tuple) and len(value) in (2, 3):
+                pts = "[x, y]" if dim == 2 else "[x, y, z]"
+                what += f" (a {dim}-D scenario: agents.positions are {pts})"
+            raise self.fail(key, value, what)
         return np.array(value, dtype=np.float64)
 
     def points(self, key: str, value: Any, n: int | None = None, min_len: int = 1) -> np.ndarray:
+        pt = "[x, y, z]" if self.dim == 3 else "[x, y]"
         what = (
-            f"a list of {n} points [x, y] (one per agent)"
+            f"a list of {n} points {pt} (one per agent)"
             if n is not None
-            else f"a list of at least {min_len} points [x, y]"
+            else f"a list of at least {min_len} points {pt}"
         )
         if not isinstance(value, list | tuple):
             raise self.fail(key, value, what)
         if (n is not None and len(value) != n) or len(value) < min_len:
             raise self.fail(key, value, what + f", got {len(value)}")
-        out = np.empty((len(value), 2), dtype=np.float64)
+        rows = []
         for i, p in enumerate(value):
-            out[i] = self.point(f"{key}[{i}]", p)
-        return out
+            rows.append(self.point(f"{key}[{i}]", p))
+            if self.dim is None:  # the first point of agents.positions decides
+                self.dim = rows[0].size
+        return np.array(rows, dtype=np.float64).reshape(len(value), self.dim or 2)
 
     def per_agent(
         self, key: str, value: Any, n: int, *, low: float | None = 0.0, strict: bool = True,
@@ -528,10 +570,15 @@ def scenario_from_dict(
         leader = _leader(c, raw["leader"])
         formation = _formation(c, raw["formation"], n)
 
-    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
-    enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
+    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}),
+                 {"enabled", "method"})
+    method = _avoidance_method(c, ca, agents, raw)
+    enabled = method != "none"
 
-    obstacles = _obstacles(c, raw.get("obstacles", []))
+    if c.dim == 3:
+        obstacles, solids = (), _solids(c, raw.get("obstacles", []))
+    else:
+        obstacles, solids = _obstacles(c, raw.get("obstacles", [])), ()
     mt = c.table("metrics", raw.get("metrics", {}), set(METRICS_DEFAULTS))
     metrics = MetricsSpec(
         **{
@@ -544,7 +591,7 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        source=source, raw=raw,
+        source=source, raw=raw, avoidance_method=method, solids=solids,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)
@@ -568,7 +615,7 @@ def _agents(c: _Checker, value: Any) -> AgentSpec:
     vel = (
         c.points("agents.velocities", a["velocities"], n)
         if "velocities" in a
-        else np.zeros((n, 2))
+        else np.zeros((n, c.dim or 2))
     )
     for req in ("radius", "max_speed", "neighbor_dist", "max_neighbors", "time_horizon",
                 "time_horizon_obst"):  # fmt: skip
@@ -595,7 +642,67 @@ def _agents(c: _Checker, value: Any) -> AgentSpec:
         pref_speed=pref_speed,
         pref_noise=c.number("agents.pref_noise", a.get("pref_noise", 0.0), low=0.0,
                             strict=False),  # fmt: skip
+        max_accel=(c.per_agent("agents.max_accel", a["max_accel"], n)
+                   if "max_accel" in a else None),
+        accel_interval=(c.per_agent("agents.accel_interval", a["accel_interval"], n)
+                        if "accel_interval" in a else None),
+        goal_rule=_goal_rule(c, a, goals),
     )
+
+
+def _goal_rule(c: _Checker, a: dict, goals: np.ndarray | None) -> str:
+    rule = a.get("goal_rule", "arrive")
+    if rule not in ("arrive", "circle"):
+        raise c.fail("agents.goal_rule", rule, "'arrive' or 'circle'")
+    if "goal_rule" in a and goals is None:
+        raise ScenarioError(f"{c.source}: agents.goal_rule needs agents.goals",
+                            key="agents.goal_rule")
+    return rule
+
+
+def _avoidance_method(c: _Checker, ca: dict, agents: AgentSpec, raw: dict) -> str:
+    """``collision_avoidance.method``, reconciled with the older ``enabled`` switch."""
+    src = c.source
+    if "method" in ca:
+        method = ca["method"]
+        if method not in AVOIDANCE_METHODS:
+            raise c.fail("collision_avoidance.method", method,
+                         " or ".join(repr(m) for m in AVOIDANCE_METHODS))
+        if "enabled" in ca:
+            enabled = c.boolean("collision_avoidance.enabled", ca["enabled"])
+            if enabled != (method != "none"):
+                raise ScenarioError(
+                    f"{src}: collision_avoidance.enabled = {str(enabled).lower()} contradicts "
+                    f"collision_avoidance.method = {method!r} ('none' is enabled = false); "
+                    "give one of them", key="collision_avoidance.method")
+    else:
+        method = "orca" if c.boolean("collision_avoidance.enabled",
+                                     ca.get("enabled", True)) else "none"
+    if agents.accel_interval is not None and agents.max_accel is None:
+        raise ScenarioError(f"{src}: agents.accel_interval needs agents.max_accel",
+                            key="agents.accel_interval")
+    if method == "avo":
+        if c.dim == 3:
+            raise ScenarioError(f"{src}: collision_avoidance.method = 'avo' is planar only "
+                                "(AVO2 is 2-D); use 'orca' in 3-D",
+                                key="collision_avoidance.method")
+        if agents.max_accel is None:
+            raise ScenarioError(f"{src}: collision_avoidance.method = 'avo' needs "
+                                "agents.max_accel (m/s^2)", key="agents.max_accel")
+        if raw.get("obstacles"):
+            raise ScenarioError(f"{src}: collision_avoidance.method = 'avo' cannot be combined "
+                                "with [[obstacles]] (AVO has none); use 'orca'",
+                                key="collision_avoidance.method")
+    return method
+
+
+def avoidance_overrides(scenario: Scenario, enabled: bool) -> dict[str, object]:
+    """Dotted-key overrides that switch ``scenario``'s avoidance off (``method = "none"``) or
+    on (its method, or ``"orca"`` when it had none), without contradicting its file."""
+    if not enabled:
+        return {"collision_avoidance.enabled": False, "collision_avoidance.method": "none"}
+    method = scenario.avoidance_method if scenario.avoidance_method != "none" else "orca"
+    return {"collision_avoidance.enabled": True, "collision_avoidance.method": method}
 
 
 def _follower_id(c: _Checker, key: str, value: Any, n: int) -> int:
@@ -660,6 +767,9 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
                 f"{', '.join(sorted(allowed))})",
                 key=f"leader.{k}",
             )
+    if kind == "helix" and c.dim != 3:
+        raise c.fail("leader.trajectory", kind, "a planar kind in a 2-D scenario ('helix' climbs "
+                     "in z: give agents.positions as [x, y, z] points)")
     for k in _LEADER_REQUIRED[kind]:
         if k not in t:
             raise ScenarioError(
@@ -676,12 +786,16 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
             params[k] = c.point(key, v)
         elif k == "points":
             params[k] = c.points(key, v, min_len=2 if kind == "waypoints" else 1)
-        elif k in ("amplitude", "phase"):
+        elif k in ("amplitude", "phase", "climb"):
             params[k] = c.number(key, v)
         elif k in ("clockwise", "loop"):
             params[k] = c.boolean(key, v)
         else:  # radius, period, speed
             params[k] = c.number(key, v, low=0.0)
+    if c.dim == 3:  # omitted points default to the 3-D origin (the classes default to 2-D)
+        for k in ("start", "center"):
+            if k in allowed and k not in params:
+                params[k] = np.zeros(3)
     return LeaderSpec(trajectory=kind, params=params)
 
 
@@ -696,17 +810,24 @@ def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
     if not isinstance(changes_raw, list):
         raise c.fail("formation.changes", changes_raw, "an array of tables [[formation.changes]]")
     changes = []
+    transitions: list[float] = []
     last = 0.0
     for k, ch in enumerate(changes_raw):
         key = f"formation.changes[{k}]"
-        ch = c.table(key, ch, {"time", "offsets"})
+        ch = c.table(key, ch, {"time", "offsets", "transition"})
         for req in ("time", "offsets"):
             if req not in ch:
                 raise ScenarioError(f"{c.source}: missing key '{key}.{req}'", key=f"{key}.{req}")
         t = c.number(f"{key}.time", ch["time"], low=last)
+        if transitions and t < last + transitions[-1]:
+            raise c.fail(f"{key}.time", ch["time"], f">= {last + transitions[-1]:g} (the "
+                         f"previous change's transition ends then)")
         changes.append((t, c.points(f"{key}.offsets", ch["offsets"], n)))
+        transitions.append(c.number(f"{key}.transition", ch.get("transition", 0.0), low=0.0,
+                                    strict=False))
         last = t
-    return FormationSpec(offsets=offsets, changes=tuple(changes))
+    return FormationSpec(offsets=offsets, changes=tuple(changes),
+                         transitions=tuple(transitions))
 
 
 def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
@@ -715,6 +836,12 @@ def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
     out = []
     for k, ob in enumerate(value):
         key = f"obstacles[{k}]"
+        if isinstance(ob, dict) and {"center", "min", "max"} & set(ob):
+            raise ScenarioError(
+                f"{c.source}: {key}: spheres (center, radius) and boxes (min, max) are 3-D "
+                "obstacles; this scenario is 2-D (agents.positions are [x, y]): give polygon "
+                "vertices", key=key,
+            )
         ob = c.table(key, ob, {"vertices"})
         if "vertices" not in ob:
             raise ScenarioError(f"{c.source}: missing key '{key}.vertices'",
@@ -722,6 +849,49 @@ def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
         pts = c.points(f"{key}.vertices", ob["vertices"], min_len=2)
         _check_polygon(pts, f"{key}.vertices", c.source)
         out.append(pts)
+    return tuple(out)
+
+
+def _solids(c: _Checker, value: Any) -> tuple[Any, ...]:
+    """3-D ``[[obstacles]]``: ``center`` + ``radius`` (a sphere) or ``min`` + ``max`` (a box)."""
+    from .solids import Box, Sphere
+
+    if not isinstance(value, list):
+        raise c.fail("obstacles", value, "an array of tables [[obstacles]] with center and "
+                     "radius (a sphere) or min and max (a box)")
+    out: list[Any] = []
+    for k, ob in enumerate(value):
+        key = f"obstacles[{k}]"
+        ob = c.table(key, ob, {"center", "radius", "min", "max", "vertices"})
+        if "vertices" in ob:
+            raise ScenarioError(
+                f"{c.source}: {key}.vertices: polygons are 2-D obstacles; this scenario is 3-D "
+                "(agents.positions are [x, y, z]): give center and radius (a sphere) or min "
+                "and max (a box)", key=f"{key}.vertices",
+            )
+        sphere, box = {"center", "radius"} & set(ob), {"min", "max"} & set(ob)
+        if sphere and box:
+            raise ScenarioError(
+                f"{c.source}: {key}: either center and radius (a sphere) or min and max (a "
+                f"box), not both (got {', '.join(sorted(ob))})", key=key,
+            )
+        need = ("center", "radius") if sphere else ("min", "max")
+        for req in need:
+            if req not in ob:
+                raise ScenarioError(
+                    f"{c.source}: missing key '{key}.{req}' (a "
+                    f"{'sphere needs center and radius' if sphere else 'box needs min and max'})",
+                    key=f"{key}.{req}",
+                )
+        if sphere:
+            out.append(Sphere(c.point(f"{key}.center", ob["center"]),
+                              c.number(f"{key}.radius", ob["radius"], low=0.0)))  # fmt: skip
+        else:
+            lo, hi = c.point(f"{key}.min", ob["min"]), c.point(f"{key}.max", ob["max"])
+            if not np.all(lo < hi):
+                raise c.fail(f"{key}.max", ob["max"], f"a corner above {key}.min = "
+                             f"{lo.tolist()} in every coordinate")  # fmt: skip
+            out.append(Box(lo, hi))
     return tuple(out)
 
 
