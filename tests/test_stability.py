@@ -163,8 +163,8 @@ def test_lyapunov_solution_is_spd_and_solves_the_equation(t, k1, k2):
     np.testing.assert_array_equal(p, p.T)  # lyapunov returns (P + P^T) / 2: exactly symmetric
     assert np.linalg.eigvalsh(p).min() > 0
     # Bartels-Stewart is backward stable: the residual is ~ n u |M| |P| (n = 4N <= 24, so
-    # <= 3e-15 |M| |P|); measured 1.3e-13 |Q| |P|max, here bounded by 1e-12 |M| |P|.
-    assert np.linalg.norm(m.T @ p + p @ m + q) < 1e-12 * np.linalg.norm(m) * np.linalg.norm(p)
+    # <= 3e-15 |M| |P|; measured 8.7e-16 |M| |P| over 3000 random graphs).
+    assert np.linalg.norm(m.T @ p + p @ m + q) < 1e-13 * np.linalg.norm(m) * np.linalg.norm(p)
 
 
 def test_lyapunov_with_given_q_and_the_energy_decreases():
