@@ -469,7 +469,8 @@ def test_collision_with_vertex_gives_line_through_origin():
     q = got[0]
     assert q[0] == 0.0 and q[1] == 0.0
     # direction perpendicular to the vertex direction (1, 1)/sqrt 2, pointing left of it
-    np.testing.assert_allclose(q[2:], [-math.sqrt(0.5), math.sqrt(0.5)], atol=1e-15)
+    # (a normalisation of (0.2, 0.2): a rounding or two of components < 1)
+    np.testing.assert_allclose(q[2:], [-math.sqrt(0.5), math.sqrt(0.5)], rtol=0, atol=1e-15)
 
 
 def test_far_agent_sees_nothing():
@@ -504,7 +505,9 @@ def test_segment_blocks_from_both_sides(pos, vel):
         got = _both(seg, p, (0.0, 0.0))
         assert got.shape == (1, 4) and got[0, 0] == got[0, 1] == 0.0
         rel = np.array([np.sign(p[0]), 0.0]) - p
-        np.testing.assert_allclose(got[0, 2:], [-rel[1], rel[0]] / np.hypot(*rel), atol=1e-15)
+        # the same unit vector, normalised perhaps in another order: a few u
+        np.testing.assert_allclose(got[0, 2:], [-rel[1], rel[0]] / np.hypot(*rel), rtol=0,
+                                   atol=1e-15)
     above, _ = kernel_neighbors(seg, (0.0, 0.5), 4.0)
     below, _ = kernel_neighbors(seg, (0.0, -0.5), 4.0)
     assert above == [1] and below == [0]

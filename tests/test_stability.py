@@ -156,6 +156,7 @@ def test_system_matrix_layout():
 @given(random_graphs(), gains, gains)
 def test_lyapunov_solution_is_spd_and_solves_the_equation(t, k1, k2):
     assume(is_hurwitz(t, k1, k2))
+    # |P| grows like 1 / rate: near 0 the equation is ill-posed and P's positivity is rounding
     assume(decay_rate(t, k1, k2) > 1e-3)
     m = system_matrix(t, k1, k2)
     p = lyapunov(t, k1, k2)
