@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 import tomllib
@@ -94,6 +95,9 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario", metavar="SCENARIO")
     c.add_argument("--dt", type=float, metavar="S", help="check this time step instead")
     c.add_argument("--json", action="store_true", help="print the report as JSON")
+    c.add_argument("--max-accel", type=float, metavar="A", help="report the initial-error "
+                   "region in which the formation input never exceeds A m/s^2 (default: the "
+                   "scenario's agents.max_accel, if any)")
     c.set_defaults(handler=_cmd_check)
 
     ls = sub.add_parser("list", help="name the built-in scenarios")
@@ -149,11 +153,24 @@ def _cmd_check(args: argparse.Namespace) -> int:
             "check; `orcaform check` needs a scenario with [graph] and [control]"
         )
     report = stability_report(sc.topology(), sc.k1, sc.k2, sc.dt)
+    sat: dict[str, Any] = {}
+    if report.ok and (args.max_accel is not None or sc.agents.max_accel is not None):
+        from .second_order import saturation_check
+
+        if args.max_accel is not None and not (math.isfinite(args.max_accel)
+                                               and args.max_accel > 0):
+            raise OrcaformError(f"--max-accel {args.max_accel:g}: expected a number > 0")
+        sat = saturation_check(sc, args.max_accel)
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2))
+        print(json.dumps({**report.to_dict(), **({"saturation": sat} if sat else {})},
+                         indent=2))
     else:
         print(f"{sc.name}:")
         print(report.format())
+        if sat:
+            from .second_order import format_saturation_check
+
+            print(format_saturation_check(sat))
     return 0 if report.ok else 1
 
 

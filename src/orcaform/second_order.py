@@ -211,3 +211,113 @@ def circle_goal_velocities(positions: np.ndarray, goals: np.ndarray,
     out = g.copy()
     out[far] = g[far] * (1.0 / np.sqrt(np.sum(g[far] ** 2, axis=1)))[:, None]
     return out * pref_speed[:, None]
+
+
+def saturation_check(scenario, max_accel=None) -> dict:
+    """For ``orcaform check``: the non-saturating region of a formation scenario.
+
+    ``max_accel`` (scalar or (N,), m/s²) defaults to the scenario's ``agents.max_accel``.  The
+    feed-forward bound is the largest leader acceleration over the run (sampled at every
+    step) plus, per follower, the largest ``|Hddot_i|`` of the smooth transitions.  Reports the
+    Lyapunov level ``c*``, the ball radius, and where the scenario's own errors lie: the
+    initial error and, for each instant change, the error jump ``[dH; 0]`` it causes (both
+    must satisfy ``W <= c*`` for the linear analysis to cover the clipped loop).
+    """
+    from .stability import saturation_region
+
+    a = scenario.agents.max_accel if max_accel is None else max_accel
+    if a is None:
+        return {}
+    sc = scenario
+    times = np.arange(sc.n_steps + 1) * sc.dt
+    lp, lv, la = (np.asarray(x, dtype=np.float64) for x in sc.leader_trajectory().state(times))
+    lead = float(np.max(np.linalg.norm(la, axis=1))) if la.size else 0.0
+    plan = offset_plan(sc)
+    hdd = np.zeros(sc.n_agents)
+    jumps = []
+    for c in range(1, len(plan.offsets)):
+        dh = plan.offsets[c] - plan.offsets[c - 1]
+        T = plan.transitions[c]
+        if T > 0:
+            hdd = np.maximum(hdd, np.linalg.norm(dh, axis=1) * SMOOTHSTEP_PEAK_D2 / T**2)
+        else:
+            jumps.append((plan.times[c], dh))
+    topo = sc.topology()
+    n = sc.n_agents
+    # The level set of Q = I is needlessly thin along the position errors; among
+    # Q = diag(q I, I) keep the one whose region contains the largest ball (small N only).
+    best, best_q = None, 1.0
+    for q in (np.logspace(-3, 1, 17) if n <= 300 else [1.0]):
+        Q = np.diag(np.r_[np.full(n, q), np.ones(n)])
+        r = saturation_region(topo, sc.k1, sc.k2, a, feedforward=lead + hdd, Q=Q)
+        if best is None or r.ball_radius > best.ball_radius:
+            best, best_q = r, float(q)
+    region = best
+    e_p = sc.agents.positions - lp[0] - sc.formation.offsets
+    e_v = sc.agents.velocities - lv[0]
+    linear_peak = None
+    if n <= 300:
+        # Exact for the unclipped loop: iterate the discrete error map from e(0) over the run
+        # and take the largest |u_i| = |k_i . e| (plus the feed-forward bound).
+        from .stability import discrete_matrix
+
+        a_d = discrete_matrix(topo, sc.k1, sc.k2, sc.dt, compact=True)
+        gd = topo.lb_matrix().toarray()
+        kmat = np.hstack([-sc.k1 * gd, -sc.k2 * gd])
+        e = np.concatenate([e_p, e_v], axis=0)
+        peak = 0.0
+        for _ in range(min(sc.n_steps, 20000)):
+            peak = max(peak, float(np.max(np.linalg.norm(kmat @ e, axis=1))))
+            e = a_d @ e
+        linear_peak = peak + float(np.max(lead + hdd))
+    out = {
+        "lyapunov_Q": f"diag({best_q:.3g} I, I)",
+        "initial_linear_peak_input": linear_peak,
+        "max_accel": region.max_accel.tolist(),
+        "feedforward_max": float(region.feedforward.max()),
+        "leader_acceleration_max": lead,
+        "level": region.level,
+        "ball_radius": region.ball_radius,
+        "initial_W": region.value(e_p, e_v),
+        "initial_inside": region.inside(e_p, e_v),
+        "initial_peak_input_bound": float(region.peak_input(e_p, e_v).max()),
+        "transition_peak_feedforward": [
+            transition_peak_input(plan.offsets[c - 1], plan.offsets[c],
+                                  plan.transitions[c])["peak_feedforward"]
+            for c in range(1, len(plan.offsets)) if plan.transitions[c] > 0],
+        "instant_changes": [
+            {"time": float(t), "W": region.value(dh, np.zeros_like(dh)),
+             "inside": region.inside(dh, np.zeros_like(dh))} for t, dh in jumps],
+    }
+    return out
+
+
+def format_saturation_check(d: dict) -> str:
+    """Plain text of :func:`saturation_check` for the CLI."""
+    if not d:
+        return ""
+    a = d["max_accel"]
+    a_txt = f"{a[0]:g}" if len(set(a)) == 1 else f"{min(a):g}..{max(a):g}"
+    lines = [
+        f"input saturation (max_accel = {a_txt} m/s^2):",
+        f"  u never saturates while W(e) = e^T P e <= {d['level']:.4g} (Lyapunov level set, "
+        f"Q = {d['lyapunov_Q']}; feed-forward up to {d['feedforward_max']:.3g} m/s^2),",
+        f"  e.g. for every |e(0)| <= {d['ball_radius']:.4g} (positions m and velocities m/s "
+        "together)",
+        f"  initial error: W = {d['initial_W']:.4g} -> "
+        + ("inside: Lemma 2's linear analysis covers the clipped loop" if d["initial_inside"]
+           else f"OUTSIDE: u may saturate (level-set bound "
+                f"{d['initial_peak_input_bound']:.3g} m/s^2); the clipped loop is then not the "
+                "linear one"),
+    ]
+    if d["initial_linear_peak_input"] is not None:
+        lines.append(f"  the unclipped linear loop from this initial error peaks at |u| = "
+                     f"{d['initial_linear_peak_input']:.4g} m/s^2 (exact, discrete loop, "
+                     "feed-forward bound included)")
+    for peak in d["transition_peak_feedforward"]:
+        lines.append(f"  smooth transition: feed-forward |Hddot| up to {peak:.3g} m/s^2")
+    for ch in d["instant_changes"]:
+        lines.append(f"  instant change at t = {ch['time']:g} s: error jump W = {ch['W']:.4g} "
+                     + ("(inside)" if ch["inside"] else "(OUTSIDE: u will saturate; use "
+                        "transition = T)"))
+    return "\n".join(lines)

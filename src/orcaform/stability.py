@@ -38,6 +38,7 @@ from .graph import Topology
 
 __all__ = [
     "SCHEMES",
+    "SaturationRegion",
     "StabilityReport",
     "decay_rate",
     "discrete_matrix",
@@ -47,6 +48,7 @@ __all__ = [
     "lb_eigenvalues",
     "lyapunov",
     "max_stable_dt",
+    "saturation_region",
     "spectral_radius",
     "stability_report",
     "system_matrix",
@@ -686,3 +688,108 @@ def stability_report(
         lyapunov_ok=lyap_ok, lyapunov_residual=lyap_res,
         problems=problems, notes=notes,
     )
+
+
+# --------------------------------------------------------------------------- saturation
+@dataclass(frozen=True)
+class SaturationRegion:
+    """Where Lemma 2's linear analysis covers a run whose input is clipped to ``max_accel``.
+
+    With ``e = [e_P; e_V]`` and ``u_i = -k1 (G e_P)_i - k2 (G e_V)_i + f_i`` (``f_i`` the
+    leader's acceleration plus a transition's ``Hddot_i``), the Lyapunov function
+    ``W = e^T P e`` (``M^T P + P M = -Q``) never increases along ``de/dt = M e``, so ``e``
+    stays in its initial level set ``{W <= c}``; there ``|u_i| <= sqrt(c) g_i + |f_i|`` with
+    ``g_i = sqrt(k_i^T P0^-1 k_i)`` (``k_i`` the i-th row of ``[-k1 G, -k2 G]``; the maximum of
+    a linear form over an ellipsoid, both axes together).  So ``u`` never saturates, and the
+    saturated loop IS the linear one, when ``W(e(0)) <= level``.
+
+    Attributes
+    ----------
+    max_accel : ndarray (N,)
+        The limits (m/s²).
+    feedforward : ndarray (N,)
+        Bound on ``|f_i|`` used (m/s²).
+    gains : ndarray (N,)
+        ``g_i`` (m/s² per unit of ``sqrt(W)``).
+    level : float
+        ``c* = min_i ((a_i - |f_i|) / g_i)²`` (0 when the feed-forward alone reaches a limit).
+    ball_radius : float
+        The largest ``|e(0)|`` (Euclidean norm over all followers and both axes of position
+        error, m, and velocity error, m/s) that is inside the region in every direction:
+        ``sqrt(c* / lambda_max(P0))``.
+    p0 : ndarray (2N, 2N)
+        The compact Lyapunov matrix (per axis).
+    """
+
+    max_accel: np.ndarray
+    feedforward: np.ndarray
+    gains: np.ndarray
+    level: float
+    ball_radius: float
+    p0: np.ndarray
+
+    def value(self, e_p: ArrayLike, e_v: ArrayLike) -> float:
+        """``W(e) = e^T P e`` for position and velocity errors ``(N, 2)`` each."""
+        e = np.concatenate([np.asarray(e_p, float), np.asarray(e_v, float)], axis=0)  # (2N, 2)
+        return float(np.einsum("ia,ij,ja->", e, self.p0, e))
+
+    def inside(self, e_p: ArrayLike, e_v: ArrayLike) -> bool:
+        """Whether an error is within the non-saturating region."""
+        return self.value(e_p, e_v) <= self.level
+
+    def peak_input(self, e_p: ArrayLike, e_v: ArrayLike) -> np.ndarray:
+        """Bound on ``|u_i|`` along the linear closed loop started from this error (m/s²)."""
+        return np.sqrt(self.value(e_p, e_v)) * self.gains + self.feedforward
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"max_accel": self.max_accel.tolist(), "feedforward": self.feedforward.tolist(),
+                "gains": self.gains.tolist(), "level": self.level,
+                "ball_radius": self.ball_radius}
+
+
+def saturation_region(
+    G: GraphLike, k1: float, k2: float, max_accel: ArrayLike, *,
+    feedforward: ArrayLike = 0.0, Q: ArrayLike | None = None,
+) -> SaturationRegion:
+    """The initial-error region in which the formation input never exceeds ``max_accel``.
+
+    Parameters
+    ----------
+    G : Topology or (N, N) matrix
+        The graph (``L + B``).
+    k1, k2 : float
+        Gains.
+    max_accel : float or array_like (N,)
+        Acceleration limits (m/s², > 0).
+    feedforward : float or array_like (N,)
+        Bound on each follower's feed-forward ``|dV_L/dt + Hddot_i|`` (m/s²).
+    Q : array_like (2N, 2N), optional
+        The compact Lyapunov right-hand side (default identity).
+
+    Returns
+    -------
+    SaturationRegion
+
+    Raises
+    ------
+    InputError
+        On a non-positive limit, or when ``M`` is not Hurwitz (no Lyapunov matrix).
+    """
+    g = _lb(G)
+    n = g.shape[0]
+    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (n,)).copy()
+    f = np.broadcast_to(np.asarray(feedforward, dtype=np.float64), (n,)).copy()
+    if not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise InputError(f"max_accel must be finite and > 0, got {a.tolist()}")
+    if not is_hurwitz(g, k1, k2):
+        raise InputError("M is not Hurwitz: there is no Lyapunov level set to bound u")
+    p0 = lyapunov(g, k1, k2, Q, compact=True)
+    gd = g.toarray()
+    k = np.hstack([-k1 * gd, -k2 * gd])  # (N, 2N): u_i = k_i . e (per axis)
+    p_inv_k = np.linalg.solve(p0, k.T)  # (2N, N)
+    gains = np.sqrt(np.einsum("ij,ji->i", k, p_inv_k))
+    room = np.maximum(a - f, 0.0)
+    level = float(np.min((room / gains) ** 2))
+    lam_max = float(np.linalg.eigvalsh(p0)[-1])
+    return SaturationRegion(max_accel=a, feedforward=f, gains=gains, level=level,
+                            ball_radius=float(np.sqrt(level / lam_max)), p0=p0)
