@@ -28,7 +28,7 @@ from ..errors import InputError
 from ..orca.api import _count_array, _param_array, _scalar, _state_array
 from ..orca.lp import linear_program2, linear_program3
 from ..orca.neighbors import _query_slots, build_grid_into, choose_cell_size, grid_work_size
-from .lines import AVO_SAMPLES, avo_agent_line, speed_lines
+from .lines import AVO_SAMPLES, avo_agent_line, sample_table, speed_lines
 
 __all__ = ["AvoSolver", "compute_velocities"]
 
@@ -79,21 +79,23 @@ def _setup(positions, velocities, pref_velocities, radius, max_speed, max_accel,
 @njit(**KERNEL_FLAGS)
 def avo_new_velocity(px, py, vx, vy, pvx, pvy, rad, speed, accel, delta, tau, time_step,
                      nbr_x, nbr_y, nbr_vx, nbr_vy, nbr_rad, nbr_accel, n_nbrs,
-                     lines, proj_lines, smp, inter):
+                     lines, proj_lines, tab, smp, inter):
     """AVO2's ``computeNewVelocity`` for one agent, given its neighbours (nearest first).
 
     ``nbr_*`` are ``(>= n_nbrs,)`` arrays of the neighbours' positions, velocities, radii and
-    maximum accelerations; ``lines``, ``proj_lines`` (``(>= n_nbrs + 2, 4)``), ``smp`` and
-    ``inter`` (see :func:`~orcaform.avo.lines.avo_agent_line`) are scratch.  Returns the new
+    maximum accelerations; ``lines``, ``proj_lines`` (``(>= n_nbrs + 2, 4)``), ``tab``,
+    ``smp`` and ``inter`` (see :func:`~orcaform.avo.lines.avo_agent_line`) are scratch.  Returns the new
     velocity.  This is the per-agent kernel that a compiled hybrid step can call directly.
     """
     speed_lines(vx, vy, speed, lines)
     n_lines = 2
+    if n_nbrs > 0:
+        sample_table(time_step, tau, delta, tab)
     for k in range(n_nbrs):
         ok, lpx, lpy, ldx, ldy = avo_agent_line(
             px, py, vx, vy, rad, accel, delta, tau,
             nbr_x[k], nbr_y[k], nbr_vx[k], nbr_vy[k], nbr_rad[k], nbr_accel[k], time_step,
-            smp, inter,
+            tab, smp, inter,
         )
         if ok:
             lines[n_lines, 0] = lpx
@@ -127,6 +129,7 @@ def _avo_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparam
     nb = np.empty((6, k_buf))
     lines = np.empty((k_buf + 2, 4))
     proj_lines = np.empty((k_buf + 2, 4))
+    tab = np.empty((AVO_SAMPLES, 6))
     smp = np.empty((AVO_SAMPLES, 2))
     inter = np.empty((2 * AVO_SAMPLES, 2))
     res = np.empty((_CHUNK, 2))
@@ -149,7 +152,8 @@ def _avo_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparam
         res[row, 0], res[row, 1] = avo_new_velocity(
             sx[s], sy[s], sv[_VX, s], sv[_VY, s], sv[_PVX, s], sv[_PVY, s], sv[_RAD, s],
             sv[_SPEED, s], sv[_ACC, s], sv[_DELTA, s], sv[_TAU, s], time_step,
-            nb[0], nb[1], nb[2], nb[3], nb[4], nb[5], n_nbrs, lines, proj_lines, smp, inter,
+            nb[0], nb[1], nb[2], nb[3], nb[4], nb[5], n_nbrs, lines, proj_lines, tab, smp,
+            inter,
         )
     for v in range(v0, v1):
         i = order[visit[v]]

@@ -28,7 +28,7 @@ from numba import njit
 
 from ..config import KERNEL_FLAGS, RVO_EPSILON
 
-__all__ = ["AVO_SAMPLES", "avo_agent_line", "speed_lines"]
+__all__ = ["AVO_SAMPLES", "avo_agent_line", "sample_table", "speed_lines"]
 
 _EPS = RVO_EPSILON
 #: AVO2's AVO_MAX_STEPS + 1: the number of boundary samples between time step and horizon.
@@ -60,19 +60,43 @@ def _radius(r, delta, t):
     return r / (t + delta * (math.exp(-t / delta) - 1.0))
 
 
+#: Columns of the per-agent sample table (:func:`sample_table`).
+_T, _E, _H, _S, _K, _DE = range(6)
+
+
 @njit(**KERNEL_FLAGS)
-def _boundary(px, py, vx, vy, r_signed, delta, t):
-    """The sample ``B(t)`` of the AVO boundary on the side given by the sign of ``r_signed``
-    (the tangent point of the envelope of the discs)."""
-    e = math.exp(-t / delta) - 1.0
-    h = 1.0 / (t + delta * e)
-    s = delta * e + (e + 1.0) * t
+def sample_table(time_step, time_horizon, accel_interval, tab):
+    """The neighbour-independent part of the boundary samples of one agent, row i for
+    ``t_i = time_step + i (time_horizon - time_step) / 100``: ``t``, ``E = exp(-t/delta) - 1``,
+    ``h = 1 / (t + delta E)``, ``s = delta E + (E + 1) t``, ``k = delta + t / E``,
+    ``delta E``.  Computed once per agent instead of once per neighbour (the same
+    expressions, so the same bits as AVO2's per-sample evaluation)."""
+    delta = accel_interval
+    dt = time_step
+    for i in range(AVO_SAMPLES):
+        t = dt + (float(i) * (time_horizon - dt)) / _STEPS
+        e = math.exp(-t / delta) - 1.0
+        tab[i, _T] = t
+        tab[i, _E] = e
+        tab[i, _H] = 1.0 / (t + delta * e)
+        tab[i, _S] = delta * e + (e + 1.0) * t
+        tab[i, _K] = delta + t / e
+        tab[i, _DE] = delta * e
+
+
+@njit(**KERNEL_FLAGS)
+def _boundary(px, py, vx, vy, r_signed, tab, i):
+    """The sample ``B(t_i)`` of the AVO boundary on the side given by the sign of
+    ``r_signed`` (the tangent point of the envelope of the discs)."""
+    e = tab[i, _E]
+    h = tab[i, _H]
+    s = tab[i, _S]
     gx = ((-e) * px - s * vx) * h * h
     gy = ((-e) * py - s * vy) * h * h
-    k = delta + t / e
+    k = tab[i, _K]
     wx = k * gx
     wy = k * gy
-    de = delta * e
+    de = tab[i, _DE]
     cx = (de * vx - px) * h
     cy = (de * vy - py) * h
     tx, ty = _tangent_point(wx, wy, r_signed * h)
@@ -121,7 +145,7 @@ def speed_lines(vx, vy, max_speed, lines):
 @njit(**KERNEL_FLAGS)
 def avo_agent_line(
     px, py, vx, vy, radius, max_accel, accel_interval, time_horizon,
-    ox, oy, ovx, ovy, other_radius, other_max_accel, time_step, smp, inter,
+    ox, oy, ovx, ovy, other_radius, other_max_accel, time_step, tab, smp, inter,
 ):
     """The AVO line of agent A (self) induced by agent B (other).
 
@@ -136,6 +160,8 @@ def avo_agent_line(
         The same for B.
     time_step : float
         Simulation step (s).
+    tab : (AVO_SAMPLES, 6) float64
+        A's sample table (:func:`sample_table`).
     smp : (>= AVO_SAMPLES, 2) float64
         Scratch for the boundary samples (overwritten).
     inter : (>= 2 * (AVO_SAMPLES - 1), 2) float64
@@ -202,8 +228,8 @@ def avo_agent_line(
         last_time = dt
         r_signed = lam * r
         for i in range(AVO_SAMPLES):
-            t = dt + (float(i) * (tau - dt)) / _STEPS
-            bx, by = _boundary(rpx, rpy, rvx, rvy, r_signed, delta, t)
+            t = tab[i, _T]
+            bx, by = _boundary(rpx, rpy, rvx, rvy, r_signed, tab, i)
             if bx != bx:
                 # Boundary not well-defined.
                 convex = True
