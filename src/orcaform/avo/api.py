@@ -84,8 +84,9 @@ def avo_new_velocity(px, py, vx, vy, pvx, pvy, rad, speed, accel, delta, tau, ti
 
     ``nbr_*`` are ``(>= n_nbrs,)`` arrays of the neighbours' positions, velocities, radii and
     maximum accelerations; ``lines``, ``proj_lines`` (``(>= n_nbrs + 2, 4)``), ``tab``,
-    ``smp`` and ``inter`` (see :func:`~orcaform.avo.lines.avo_agent_line`) are scratch.  Returns the new
-    velocity.  This is the per-agent kernel that a compiled hybrid step can call directly.
+    ``smp`` and ``inter`` (see :func:`~orcaform.avo.lines.avo_agent_line`) are scratch.
+    Returns the new velocity.  This is the per-agent kernel that a compiled hybrid step can
+    call directly.
     """
     speed_lines(vx, vy, speed, lines)
     n_lines = 2
