@@ -321,3 +321,19 @@ def format_saturation_check(d: dict) -> str:
                      + ("(inside)" if ch["inside"] else "(OUTSIDE: u will saturate; use "
                         "transition = T)"))
     return "\n".join(lines)
+
+
+def compiled_loop_gap(scenario) -> str | None:
+    """Which second-order feature of ``scenario`` the compiled loop (:mod:`orcaform.loop`)
+    does not compose yet, or None.  The pieces here are numba kernels or array functions
+    ready for it; until then such runs take the Python loop."""
+    sc = scenario
+    if sc.avoidance_method == "avo":
+        return "collision_avoidance.method = 'avo' is not compiled yet"
+    if sc.agents.max_accel is not None:
+        return "agents.max_accel (input saturation) is not compiled yet"
+    if sc.formation is not None and any(t > 0 for t in sc.formation.transitions):
+        return "smooth formation changes (transition > 0) are not compiled yet"
+    if sc.agents.goal_rule != "arrive":
+        return f"agents.goal_rule = {sc.agents.goal_rule!r} is not compiled yet"
+    return None

@@ -370,12 +370,20 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
 
     * 3-D runs (``Scenario.dim == 3``: their avoidance is :mod:`orcaform.orca3d`, not yet
       composed into the compiled loop);
+    * the second-order keys (``method = "avo"``, ``agents.max_accel``, a formation change
+      with ``transition > 0``, ``agents.goal_rule = "circle"``: see
+      :func:`orcaform.second_order.compiled_loop_gap`);
     * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
       exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
     """
     sc = scenario
     if sc.dim != 2:
         return "3-D runs are not compiled yet"
+    from .second_order import compiled_loop_gap
+
+    gap = compiled_loop_gap(sc)
+    if gap is not None:
+        return gap
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
         return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
                 f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
