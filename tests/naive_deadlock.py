@@ -12,8 +12,9 @@ without looking at the kernel.  Each step, for each agent, in this order:
 4. far from the target, no progress for ``window`` steps and no action running = jammed: a
    repeat (the last episode is still open) counts as a failure; ``attempts`` failures in a
    row = give up and rest (next detection no sooner than ``rest`` steps later); otherwise a
-   new episode starts: the m-th in a row (m = failures) turns right by (m + 1) side angles
-   while m < side_turns, else by the seeded random angle (when ``escalate``);
+   new episode starts: the m-th in a row (m = failures) turns right by (1 + turn_step m) side angles
+   while m < side_turns, else by the seeded random angle (when ``escalate``); it acts
+   ``min(hold growth^m, max_hold)`` steps;
 5. the agent acts while its action runs.
 """
 
@@ -51,6 +52,9 @@ class NaiveJam:
     attempts: int = 4
     rest: int = 120  # steps
     seed: int = 0
+    hold_growth: int = 1
+    max_hold: int = 10**9  # steps
+    turn_step: float = 1.0
     agents: list = field(default_factory=list)
     episodes: list = field(default_factory=list)
 
@@ -87,15 +91,17 @@ class NaiveJam:
                     if self.escalate and a.failures >= self.side_turns:
                         mech = "perturb"
                     if mech == "side":
-                        turns = 1 + (a.failures if self.escalate else 0)
+                        turns = 1.0 + self.turn_step * (a.failures if self.escalate else 0)
                         a.angle = -self.side_angle * turns
                     else:
                         a.angle = (_hash01(self.seed, i, k) - 0.5) * math.pi
-                    ep = {"agent": i, "start": k, "mechanism": mech, "action_end": k + self.hold,
+                    hold = min(self.hold * self.hold_growth ** a.failures,
+                               max(self.max_hold, self.hold))  # fmt: skip
+                    ep = {"agent": i, "start": k, "mechanism": mech, "action_end": k + hold,
                           "cleared": -1, "gave_up": -1}  # fmt: skip
                     self.episodes.append(ep)
                     a.open_episode = ep
-                    a.until = k + self.hold
+                    a.until = k + hold
                     a.d_detect = d
                     a.best, a.since = d, k
             active.append(k < a.until)

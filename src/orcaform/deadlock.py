@@ -82,6 +82,11 @@ class JamParams:
         Progress = getting at least this much closer than the best distance so far (m).
     hold : float
         How long one action steers to the detour target (s).
+    hold_growth : int
+        Each repeat (an episode in a row after one that did not clear) acts this many times
+        longer than the last, up to ``max_hold`` (s).
+    max_hold : float
+        Longest action (s).
     clear_distance : float
         The episode clears once the agent is this much closer than at detection (m).
     side_angle : float
@@ -94,6 +99,8 @@ class JamParams:
         for the m-th episode in a row up to ``side_turns``, then by the seeded random angle.
     side_turns : int
         Consistent turns before the random one.
+    turn_step : float
+        The m-th repeat turns by ``side_angle (1 + turn_step m)`` (0: always ``side_angle``).
     attempts : int
         After this many episodes in a row without clearing the agent rests (it is blocked by
         agents that have arrived, e.g. at a goal they share, or by a dead end).
@@ -106,12 +113,15 @@ class JamParams:
     detect_distance: float = 1.0
     window: float = 3.0
     progress: float = 0.25
-    hold: float = 2.0
+    hold: float = 30.0
+    hold_growth: int = 1
+    max_hold: float = 30.0
     clear_distance: float = 1.0
-    side_angle: float = 90.0
+    side_angle: float = 45.0
     mechanism: str = "side"
     escalate: bool = True
     side_turns: int = 2
+    turn_step: float = 1.0
     attempts: int = 4
     rest: float = 30.0
     max_events: int = 10_000
@@ -137,7 +147,7 @@ def _hash01(seed, agent, step):
 def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures, events,
                n_events, detect_distance, window_steps, progress, hold_steps, clear_distance,
                side_angle, first_mechanism, escalate, side_turns, attempts, rest_steps,
-               seed, active):  # fmt: skip
+               seed, hold_growth, max_hold_steps, turn_step, active):  # fmt: skip
     """Advance the jam detector by one step; mark the agents that act now.
 
     Parameters
@@ -179,6 +189,11 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
         ``rest`` in steps (>= ``window_steps``).
     seed : int
         Seed of the perturbation hash (>= 0).
+    hold_growth, max_hold_steps : int
+        The m-th episode in a row acts ``min(hold_steps hold_growth^m, max_hold_steps)``
+        steps (a jam that resists a short detour gets a longer one).
+    turn_step : float
+        The m-th consistent turn is by ``side_angle (1 + turn_step m)``.
     active : ndarray (n,) bool
         Output: True for the agents whose action is running at step ``k``.
 
@@ -225,23 +240,26 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
             else:
                 idx = n_events[0]
                 n_events[0] = idx + 1
+                hs = hold_steps
+                for _ in range(failures[i]):
+                    hs = min(hs * hold_growth, max_hold_steps)
                 mech = first_mechanism
                 if escalate and failures[i] >= side_turns:
                     mech = _PERTURB
                 if mech == _SIDE:
                     # the consistent rule; a repeat turns further (120 deg: back off to the right)
-                    angle[i] = -side_angle * (1 + (failures[i] if escalate else 0))
+                    angle[i] = -side_angle * (1.0 + turn_step * (failures[i] if escalate else 0))
                 else:
                     angle[i] = (_hash01(seed, i, k) - 0.5) * math.pi
                 if idx < cap:
                     events[idx, 0] = i
                     events[idx, 1] = k
                     events[idx, 2] = mech
-                    events[idx, 3] = k + hold_steps
+                    events[idx, 3] = k + hs
                     events[idx, 4] = -1
                     events[idx, 5] = -1
                 episode[i] = idx
-                until[i] = k + hold_steps
+                until[i] = k + hs
                 d_detect[i] = d
                 best[i] = d
                 since[i] = k
@@ -260,16 +278,19 @@ def jam_step(k, err, reset, state, params):
     ``state = (best, since, until, angle, d_detect, episode, failures, events, n_events,
     active, active_steps)`` (``active_steps`` an int64 (1,) counter); ``params =
     (detect_distance, window_steps, progress, hold_steps, clear_distance, side_angle,
-    first_mechanism, escalate, side_turns, attempts, rest_steps, seed)``.  Returns the number
+    first_mechanism, escalate, side_turns, attempts, rest_steps, seed, hold_growth,
+    max_hold_steps, turn_step)``.  Returns the number
     of active agents (their rows of ``state[9]`` are True)."""
     best, since, until, angle, d_detect, episode, failures, events, n_events, active, steps = \
         state
     (detect_distance, window_steps, progress, hold_steps, clear_distance, side_angle,
-     first_mechanism, escalate, side_turns, attempts, rest_steps, seed) = params
+     first_mechanism, escalate, side_turns, attempts, rest_steps, seed, hold_growth,
+     max_hold_steps, turn_step) = params
     count = jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures,
                        events, n_events, detect_distance, window_steps, progress, hold_steps,
                        clear_distance, side_angle, first_mechanism, escalate, side_turns,
-                       attempts, rest_steps, seed, active)
+                       attempts, rest_steps, seed, hold_growth, max_hold_steps, turn_step,
+                       active)
     if count > 0:
         steps[0] += 1
     return count
@@ -349,12 +370,15 @@ class JamResolver:
             v = getattr(p, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise InputError(f"{name} = {v}: expected a finite number >= 0")
-        for name in ("window", "hold", "side_angle", "rest"):
+        for name in ("window", "hold", "side_angle", "rest", "max_hold"):
             v = getattr(p, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise InputError(f"{name} = {v}: expected a finite number > 0")
         if p.mechanism not in MECHANISMS:
             raise InputError(f"mechanism = {p.mechanism!r}: expected 'side' or 'perturb'")
+        if p.hold_growth < 1 or not (math.isfinite(p.turn_step) and p.turn_step >= 0.0):
+            raise InputError(f"hold_growth = {p.hold_growth}, turn_step = {p.turn_step}: "
+                             "expected hold_growth >= 1 and turn_step >= 0")  # fmt: skip
         if p.attempts < 1 or p.max_events < 0:
             raise InputError(f"attempts = {p.attempts}, max_events = {p.max_events}: expected "
                              "attempts >= 1 and max_events >= 0")  # fmt: skip
@@ -366,6 +390,7 @@ class JamResolver:
         self.window_steps = max(1, math.ceil(p.window / dt - 1e-9))
         self.hold_steps = max(1, math.ceil(p.hold / dt - 1e-9))
         self.rest_steps = max(self.window_steps, math.ceil(p.rest / dt - 1e-9))
+        self.max_hold_steps = max(self.hold_steps, math.ceil(p.max_hold / dt - 1e-9))
         self.best = np.full(n, np.inf)
         self.d_detect = np.zeros(n)
         self.since = np.zeros(n, dtype=np.int64)
@@ -391,7 +416,8 @@ class JamResolver:
         return (float(p.detect_distance), int(self.window_steps), float(p.progress),
                 int(self.hold_steps), float(p.clear_distance), math.radians(p.side_angle),
                 MECHANISMS.index(p.mechanism), bool(p.escalate), int(p.side_turns),
-                int(p.attempts), int(self.rest_steps), int(self.seed))  # fmt: skip
+                int(p.attempts), int(self.rest_steps), int(self.seed), int(p.hold_growth),
+                int(self.max_hold_steps), float(p.turn_step))  # fmt: skip
 
     @property
     def active_steps(self) -> int:
