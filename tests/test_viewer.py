@@ -71,7 +71,9 @@ def paper1_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def circle_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("circle")
-    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress"]) == 0
+    # plain ORCA (jam resolution off): its centre jam gives deadlock episodes to list
+    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress",
+                 "--set", 'collision_avoidance.deadlock="off"']) == 0
     return out
 
 

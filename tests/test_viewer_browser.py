@@ -314,7 +314,9 @@ def test_toggles_change_the_drawing(paper):
 def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
     """The 250-agent circle run, squeezed to 5 MB: decimated, with the note on the page."""
     out = tmp_path_factory.mktemp("circle")
-    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress"]) == 0
+    # plain ORCA (jam resolution off): its centre jam gives deadlock episodes to list
+    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress",
+                 "--set", 'collision_avoidance.deadlock="off"']) == 0
     from orcaform.viewer import write_viewer
 
     html = write_viewer(out, out / "small.html", max_bytes=5_000_000)
