@@ -107,7 +107,9 @@ def test_feasible_result_satisfies_every_half_plane(scene):
     obstacles = Obstacles(POLYGON_SETS[poly_key]) if POLYGON_SETS[poly_key] else None
     got = compute_velocities(pos, vel, pref, time_step=0.25, obstacles=obstacles, **params)
     speed = np.hypot(got[:, 0], got[:, 1])
-    assert np.all(speed <= params["max_speed"] * (1.0 + 1e-12) + 1e-12)
+    # LP3's answers lie on the speed circle only up to rounding: scene (544901, 40, "dense",
+    # False, "mixed") gives 1.5 + 2.6e-12 for max_speed 1.5 (1.7e-12 relative).
+    assert np.all(speed <= params["max_speed"] * (1.0 + 1e-11) + 1e-12)
     for i in range(n):
         lines, _ = naive_orca_lines(i, pos, vel, params["radius"], params["max_speed"],
                                     params["neighbor_dist"], params["max_neighbors"],

@@ -87,7 +87,10 @@ def test_paper1_short_horizon_jams_the_swap_and_the_deadlock_is_reported():
     # With a 0.5 s horizon the diagonal swap jams: the four followers stay 5.6-10.3 m from their
     # slots from t ~ 103 s to the end while drifting along with the moving leader (~0.2 m/s),
     # so only a "nearly still relative to the slot" criterion catches it (docs/paper.md).
-    res = Simulation(load_scenario("paper-1", {"agents.time_horizon": 0.5})).run()
+    # This is plain RVO2 behaviour: with the safety layer on (the default) the swap happens to
+    # complete (docs/safety.md), so the layer is switched off here.
+    res = Simulation(load_scenario("paper-1", {"agents.time_horizon": 0.5,
+                                               "collision_avoidance.safety": False})).run()
     m = compute_metrics(res)
     err = np.hypot(*np.moveaxis(res.formation_error, -1, 0))
     assert err[-1].min() > 5.0  # independent of the metric: the square never re-forms

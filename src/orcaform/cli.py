@@ -68,6 +68,9 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME)")
     r.add_argument("--no-avoidance", action="store_true",
                    help="switch ORCA off: pure formation control (v_new = v_pref)")
+    r.add_argument("--no-safety", action="store_true",
+                   help="switch the no-overlap safety layer off (plain RVO2 behaviour; same "
+                   "as --set collision_avoidance.safety=false)")
     r.add_argument("--animate", action="store_true", help="also write animation.gif")
     r.add_argument("--dt", type=float, metavar="S", help="override the time step (s)")
     r.add_argument("--duration", type=float, metavar="S", help="override the duration (s)")
@@ -163,6 +166,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             overrides[key] = value
     if args.no_avoidance:
         overrides["collision_avoidance.enabled"] = False
+    if args.no_safety:
+        overrides["collision_avoidance.safety"] = False
     sc = load_scenario(args.scenario, overrides or None)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     if out.exists() and not out.is_dir():
@@ -229,6 +234,8 @@ def _g(x: float | None, unit: str = "", fmt: str = ".4g") -> str:
 def format_summary(m: dict[str, Any]) -> str:
     """The short table ``orcaform run`` prints, from a metrics dict."""
     ca = "ORCA on" if m["collision_avoidance"] else "collision avoidance OFF"
+    if m["collision_avoidance"]:
+        ca += " + safety layer" if m.get("safety") else ", safety layer off"
     rows = [
         ("min clearance", _g(m["min_clearance"], " m", ".4g")
          + ("  (no overlap)" if (m["min_clearance"] or 0) >= 0 else "  (OVERLAP)")),
@@ -250,6 +257,14 @@ def format_summary(m: dict[str, Any]) -> str:
                  f"mean {m['path_length_mean']:.4g} m"))  # fmt: skip
     rows.append(("peak speed / accel", f"{m['peak_speed']:.4g} m/s, "
                  f"{m['peak_acceleration']:.4g} m/s^2"))  # fmt: skip
+    if m.get("safety"):
+        if m["safety_steps"]:
+            rows.append(("safety layer", f"acted in {m['safety_steps']} steps "
+                         f"({m['safety_agent_steps']} agent-steps, first at t = "
+                         f"{m['safety_first_time']:g} s), |dv| max "
+                         f"{m['safety_dv_max']:.3g} m/s, mean {m['safety_dv_mean']:.3g} m/s"))
+        else:
+            rows.append(("safety layer", "never acted"))
     if m["deadlock"]:
         agents = m["deadlock_agents"]
         shown = ", ".join(map(str, agents[:10])) + (" ..." if len(agents) > 10 else "")

@@ -34,6 +34,13 @@ scenario sets ``record_every > 1``).  Keys:
     ``deadlock_agents`` (1-based), ``deadlock_first_time`` and ``deadlock_episodes``
     (``agent, start, end`` of each such stretch) say which and when;
     ``deadlock_unresolved_agents`` are those still stuck at the end of the run.
+``safety``
+    Whether the safety layer (:mod:`orcaform.safety`) was on; ``safety_steps`` is the number
+    of simulation steps in which it altered at least one velocity, ``safety_agent_steps``
+    the number of (step, agent) alterations, ``safety_dv_max`` and ``safety_dv_mean`` (m/s)
+    the largest and mean ``|v_final - v_avoidance|`` over those alterations, and
+    ``safety_first_time`` the time of the first step it acted in.  Counted over every
+    simulation step, not only the recorded rows.
 
 Tolerances come from the scenario's ``[metrics]`` table (defaults in
 ``orcaform.scenario.METRICS_DEFAULTS``) or the keyword arguments.
@@ -372,5 +379,16 @@ def compute_metrics(
     out["deadlock_criteria"] = {
         "distance": float(dl_dist), "speed": float(dl_speed), "time": float(dl_time),
     }  # fmt: skip
+
+    # ---- safety layer
+    acted = np.asarray(result.safety_acted)
+    n_alt = int(acted.sum())
+    out["safety"] = bool(result.safety)
+    out["safety_steps"] = int(np.count_nonzero(acted))
+    out["safety_agent_steps"] = n_alt
+    out["safety_dv_max"] = float(np.max(result.safety_dv_max)) if n_alt else 0.0
+    out["safety_dv_mean"] = float(np.sum(result.safety_dv_sum) / n_alt) if n_alt else 0.0
+    first = np.flatnonzero(acted)
+    out["safety_first_time"] = _t(first[0] * sc.dt) if first.size else None
     out["wall_time"] = float(result.wall_time)
     return out

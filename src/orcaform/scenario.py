@@ -177,6 +177,9 @@ class Scenario:
     formation : FormationSpec or None
     collision_avoidance : bool
         ``False`` gives pure formation control (``v_new = v_pref``).
+    safety : bool
+        ``[collision_avoidance] safety``: the no-overlap safety layer after the avoidance step
+        (:mod:`orcaform.safety`; default True).  Only acts when ``collision_avoidance`` is on.
     obstacles : tuple of ndarray (k, 2)
         Obstacle polygons (counter-clockwise = solid).
     metrics : MetricsSpec
@@ -201,6 +204,7 @@ class Scenario:
     collision_avoidance: bool
     obstacles: tuple[np.ndarray, ...]
     metrics: MetricsSpec
+    safety: bool = True
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
@@ -528,8 +532,10 @@ def scenario_from_dict(
         leader = _leader(c, raw["leader"])
         formation = _formation(c, raw["formation"], n)
 
-    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}), {"enabled"})
+    ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}),
+                 {"enabled", "safety"})
     enabled = c.boolean("collision_avoidance.enabled", ca.get("enabled", True))
+    safety = c.boolean("collision_avoidance.safety", ca.get("safety", True))
 
     obstacles = _obstacles(c, raw.get("obstacles", []))
     mt = c.table("metrics", raw.get("metrics", {}), set(METRICS_DEFAULTS))
@@ -544,7 +550,7 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        source=source, raw=raw,
+        safety=safety, source=source, raw=raw,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)

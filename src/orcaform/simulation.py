@@ -7,7 +7,9 @@ One step, from one snapshot of all agents (RVO2's two-phase step):
 2. the preferred velocity is ``v_pref = V + u dt`` (plus the optional tiny random perturbation),
    clamped to each agent's ``max_speed``;
 3. ORCA turns the preferred velocities into collision-free ones, ``v_new`` (with collision
-   avoidance off, ``v_new = v_pref``: pure formation control);
+   avoidance off, ``v_new = v_pref``: pure formation control); the safety layer
+   (:mod:`orcaform.safety`, ``[collision_avoidance] safety``, on by default with avoidance)
+   then alters ``v_new`` only where it would let agents overlap;
 4. every agent is updated: ``V <- v_new``, ``P <- P + v_new dt``.
 
 With avoidance off and speeds below ``max_speed`` this is exactly the linear discrete closed
@@ -125,6 +127,13 @@ class SimulationResult:
         Whether ORCA was on.
     change_times : ndarray, shape (c,)
         Times (s) at which the formation changed.
+    safety : bool
+        Whether the safety layer was on.
+    safety_acted : ndarray, shape (S,), int64
+        Per simulation step (``S = n_steps``, every step, not only the recorded rows): the
+        number of agents whose velocity the safety layer altered (zeros when it was off).
+    safety_dv_max, safety_dv_sum : ndarray, shape (S,)
+        Per step: largest and summed ``|v_final - v_avoidance|`` over the agents (m/s).
     """
 
     scenario: Scenario
@@ -140,6 +149,10 @@ class SimulationResult:
     collision_avoidance: bool
     change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wall_time: float = 0.0
+    safety: bool = False
+    safety_acted: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    safety_dv_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    safety_dv_sum: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_agents(self) -> int:
@@ -171,6 +184,10 @@ class SimulationResult:
             "change_times": self.change_times,
             "dt": np.float64(self.dt),
             "collision_avoidance": np.bool_(self.collision_avoidance),
+            "safety": np.bool_(self.safety),
+            "safety_acted": self.safety_acted,
+            "safety_dv_max": self.safety_dv_max,
+            "safety_dv_sum": self.safety_dv_sum,
         }
 
     def save(self, path: str | Path) -> Path:
@@ -250,6 +267,21 @@ def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.nd
     )
 
 
+def _safety_stepper(scenario: Scenario) -> Any:
+    """The safety layer with the scenario's parameters (a :class:`orcaform.safety.SafetyFilter`),
+    or None when it is off (``safety = false``, or no collision avoidance at all)."""
+    if not (scenario.collision_avoidance and scenario.safety):
+        return None
+    from .safety import SafetyFilter
+
+    a = scenario.agents
+    return SafetyFilter(
+        a.n, time_step=scenario.dt, radius=a.radius, max_speed=a.max_speed,
+        # (second order where the scenario bounds the acceleration; first order otherwise)
+        max_accel=getattr(a, "max_accel", None), obstacles=scenario.obstacle_set(),
+    )
+
+
 #: A run whose arrays would need more than this many bytes is refused up front (a clear error
 #: instead of a MemoryError after minutes of work).
 MAX_RUN_BYTES = 8 * 2**30
@@ -257,7 +289,7 @@ MAX_RUN_BYTES = 8 * 2**30
 
 def run_memory_estimate(n_agents: int, n_steps: int, record_every: int) -> int:
     """Bytes a run holds: per-step leader/time tables plus the recorded ``(T, n, 2)`` arrays."""
-    per_step = 8 * 9  # time, step, phase, leader position/velocity/acceleration
+    per_step = 8 * 12  # time, step, phase, leader position/velocity/acceleration, safety
     rows = n_steps // record_every + 2
     return (n_steps + 1) * per_step + rows * n_agents * 2 * 8 * 4
 
@@ -362,6 +394,10 @@ class Simulation:
             return clamp_speed(vp, a.max_speed)
 
         orca = _orca_stepper(sc) if sc.collision_avoidance else None
+        safety = _safety_stepper(sc)
+        acted = np.zeros(n_steps, dtype=np.int64)
+        dv_max = np.zeros(n_steps)
+        dv_sum = np.zeros(n_steps)
 
         rec = np.unique(np.concatenate([steps_all[::every], [n_steps]]))
         T = rec.size
@@ -379,6 +415,12 @@ class Simulation:
                 pos[row], vel[row], pref[row] = p, v, vp
                 row += 1
             v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
+            if safety is not None:
+                v_safe, changed = safety(p, v, v_new)
+                if changed.any():
+                    dv = np.hypot(*(v_safe[changed] - v_new[changed]).T)
+                    acted[k], dv_max[k], dv_sum[k] = changed.sum(), dv.max(), dv.sum()
+                v_new = v_safe
             v = v_new
             p = p + v_new * dt
             if bar is not None and (k + 1) % 100 == 0:
@@ -403,6 +445,10 @@ class Simulation:
             collision_avoidance=sc.collision_avoidance,
             change_times=change_times,
             wall_time=_time.perf_counter() - t_start,
+            safety=safety is not None,
+            safety_acted=acted,
+            safety_dv_max=dv_max,
+            safety_dv_sum=dv_sum,
         )
 
 

@@ -19,7 +19,7 @@ from numba import njit
 
 from orcaform.config import KERNEL_FLAGS, RVO_EPSILON
 
-__all__ = ["obstacle_orca_lines", "obstacle_neighbors"]
+__all__ = ["obstacle_edges_near", "obstacle_neighbors", "obstacle_orca_lines"]
 
 _EPS = RVO_EPSILON
 
@@ -28,6 +28,8 @@ _EPS = RVO_EPSILON
 def obstacle_neighbors(px, py, range_sq, point, next_, tree_vertex, tree_left, tree_right,
                        nbr_dist, nbr_id, stack):
     """Obstacle edges near one agent, nearest first, in RVO2's order.
+
+    (:func:`obstacle_edges_near` is the same search without RVO2's one-sidedness.)
 
     Parameters
     ----------
@@ -58,6 +60,29 @@ def obstacle_neighbors(px, py, range_sq, point, next_, tree_vertex, tree_left, t
     of the node's line holding the agent first, then the node's own edge, then (if the line is
     within range) the other side.  Insertion is stable, so equal distances keep visit order.
     """
+    return _obstacle_query(px, py, range_sq, point, next_, tree_vertex, tree_left, tree_right,
+                           nbr_dist, nbr_id, stack, False)
+
+
+@njit(**KERNEL_FLAGS)
+def obstacle_edges_near(px, py, range_sq, point, next_, tree_vertex, tree_left, tree_right,
+                        nbr_dist, nbr_id, stack):
+    """Every obstacle edge within ``sqrt(range_sq)`` of a point, from either side.
+
+    :func:`obstacle_neighbors` without RVO2's rule that an edge is seen only from its
+    right-hand side: the safety layer (:mod:`orcaform.safety`) keeps agents off every edge,
+    including an edge met exactly along its own line.  Same arguments, same order (tree
+    traversal, then stable by distance) and the same outputs.
+    """
+    return _obstacle_query(px, py, range_sq, point, next_, tree_vertex, tree_left, tree_right,
+                           nbr_dist, nbr_id, stack, True)
+
+
+@njit(**KERNEL_FLAGS)
+def _obstacle_query(px, py, range_sq, point, next_, tree_vertex, tree_left, tree_right,
+                    nbr_dist, nbr_id, stack, any_side):
+    """The traversal behind :func:`obstacle_neighbors` (``any_side`` False) and
+    :func:`obstacle_edges_near` (True)."""
     m = tree_vertex.shape[0]
     if m == 0:
         return 0
@@ -96,8 +121,8 @@ def obstacle_neighbors(px, py, range_sq, point, next_, tree_vertex, tree_left, t
         ey = by - ay
         dist_sq_line = agent_left_of_line * agent_left_of_line / (ex * ex + ey * ey)
         if dist_sq_line < range_sq:
-            if agent_left_of_line < 0.0:
-                # Agent on the right side of the edge: it can see it.
+            if any_side or agent_left_of_line < 0.0:
+                # Agent on the right side of the edge: it can see it (RVO2).
                 r = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
                 if r < 0.0:
                     dx = px - ax

@@ -1,0 +1,935 @@
+"""The no-overlap safety layer: a last filter on the velocities an avoidance method chose.
+
+After the avoidance step (ORCA, AVO, ...) each agent ``i`` has a proposed velocity ``v_i``.
+This filter returns, per agent, the velocity closest to the proposal that satisfies one
+half-plane per nearby agent and per nearby obstacle edge; when the proposal already satisfies
+them it is returned untouched, bit for bit.  The rule and its proofs are in
+``docs/safety.md``; in short, with step ``dt``:
+
+* **brake future** ``B_i``: the segment an agent sweeps if it brakes from now on at its
+  maximum deceleration ``a_i`` along its current velocity ``V_i`` (``[P_i, P_i + b_i (dt +
+  |b_i| / (2 a_i))]`` with the braking velocity ``b_i = V_i (1 - a_i dt / |V_i|)^+``).  For
+  first-order agents (``a_i = inf``) it is the point ``P_i``;
+* per pair, a direction ``n`` (from the closest points of ``B_i`` and ``B_j``, computed the
+  same way by both agents) and the strip between the two brake futures along ``n`` of width
+  ``w``; each agent may use half of the spare width ``(w - r_i - r_j)^+``;
+* agent ``i`` requires its whole future (this step, then braking),
+  ``F_i(v) = [P_i, P_i + v (dt + |v| / (2 a_i))]``, to stay on its side:
+  ``(n . v) (dt + |v| / (2 a_i)) <= beta_i``, ``beta_i = max_{x in B_i} n . (x - P_i) +
+  (w - r_i - r_j)^+ / 2``.  For ``a_i = inf`` this is ``n . v <= (|d| - r_i - r_j)^+ / (2
+  dt)``;
+* obstacles: the same with the edge segment in place of ``B_j``, and the agent takes the
+  whole spare width;
+* second order: ``|v - V_i| <= a_i dt`` and ``|v| <= max_speed``.  The set is not convex,
+  so it is searched over a few speed caps ``sigma`` (each a 2-D linear program: RVO2's LP2
+  in ``w = v - V_i`` on the acceleration disc, the cap as one half-plane); the braking
+  velocity ``b_i`` satisfies every constraint by construction and is the fallback.
+
+Three tiers, as in :mod:`orcaform.orca.api`:
+
+* serial kernels: :func:`agent_constraints` / :func:`solve_agent` (one agent) and
+  :func:`_safety_chunk` (a chunk of agents in grid order, writing into preallocated output);
+* :func:`safety_driver`, one ``@njit(parallel=True)`` driver over the chunks with a
+  ``serial`` switch (no serial twin), callable from other numba code;
+* :func:`safe_velocities` and :class:`SafetyFilter`, which validate and call the driver.
+
+The neighbour grid and the linear program are :mod:`orcaform.orca`'s (``neighbors``,
+``lp``); this module knows nothing of formations.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numba
+import numpy as np
+from numba import njit, prange
+from numpy.typing import ArrayLike
+
+from .config import KERNEL_FLAGS, PARALLEL_FLAGS
+from .errors import InputError
+from .orca.api import _broadcast, _param_array, _scalar, _state_array
+from .orca.lp import linear_program2
+from .orca.neighbors import _bounding_box, _find_cell, build_grid_into, grid_work_size
+from .orca.obstacle_lines import obstacle_edges_near
+from .orca.obstacles import Obstacles
+
+__all__ = ["SafetyFilter", "safe_velocities", "safety_driver", "safety_work_size"]
+
+# Agents per parallel work item (scratch allocated once per chunk).
+_CHUNK = 64
+# Below this many agents the driver runs its chunks serially.
+_PARALLEL_MIN_AGENTS = 512
+# Initial neighbour buffer per chunk (grown when an agent has more agents in reach).
+_K = 24
+# Speed caps tried by the second-order search (besides braking).
+_N_CAPS = 4
+# Relative tolerance (on the squared limits) of an accepted proposal: a proposal within
+# rounding of max_speed or of the acceleration disc is not altered (ORCA's LP3 answers exceed
+# max_speed by up to ~2e-12 relative).  Safe: the reach uses the proposal's own speed.
+# Documented in docs/safety.md.
+_LIMIT_TOL = 1e-9
+# Relative margin by which the linear-program lines are tightened, so that the LP's answer
+# (exact up to a few ulps) passes the exact check of the constraints it came from.
+_MARGIN = 1e-13
+# Reach slack (relative and absolute, m): neighbour searches reach a little farther than
+# the proofs need, so that rounding at the border cannot drop a relevant neighbour.
+_REACH_REL = 1e-9
+_REACH_ABS = 1e-9
+
+# Agents are kept this much (relative to r_i + r_j, or r_i for an edge) farther apart than
+# touching, so that the rounding of the position update (~1e-14 m) never shows as an overlap.
+_GAP_MARGIN = 1e-9
+
+# Rows of the float workspace (_FROWS, n); 0, 1 are the grid's sorted positions.
+# Rows 2-12 are by sorted slot, rows 13-16 by agent id (pass 1 of _setup).
+(_VX, _VY, _QX, _QY, _RAD, _SPEED, _ACC, _EX, _EY, _RHO, _RHO_OBST,
+ _ID_BASE, _ID_BASE_OBST, _ID_EX, _ID_EY) = range(2, 17)
+_FROWS = 17
+
+
+# --------------------------------------------------------------------------- geometry
+@njit(**KERNEL_FLAGS)
+def brake_future(vx, vy, accel, time_step):
+    """Braking velocity and the end of the brake future, relative to the position.
+
+    Returns ``(bx, by, ex, ey)``: ``b = V (1 - a dt / |V|)^+`` (the next velocity when braking
+    at ``a`` along ``V``), and ``e = b (dt + |b| / (2 a))``, so that every position of an
+    agent that brakes from now on lies on the segment ``[P, P + e]``.  ``accel = inf`` (first
+    order) gives ``b = e = 0``.
+    """
+    speed = math.sqrt(vx * vx + vy * vy)
+    dv = accel * time_step
+    if not speed > dv:
+        return 0.0, 0.0, 0.0, 0.0
+    f = 1.0 - dv / speed
+    bx = vx * f
+    by = vy * f
+    k = time_step + (speed - dv) / (2.0 * accel)
+    return bx, by, bx * k, by * k
+
+
+@njit(**KERNEL_FLAGS)
+def _clamp01(x):
+    if x < 0.0:
+        return 0.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@njit(**KERNEL_FLAGS)
+def closest_points(p1x, p1y, d1x, d1y, p2x, p2y, d2x, d2y):
+    """Closest points of the segments ``[p1, p1 + d1]`` and ``[p2, p2 + d2]``.
+
+    Returns ``(s, t)``: the points are ``p1 + s d1`` and ``p2 + t d2``, ``s, t`` in [0, 1]
+    (Ericson, *Real-Time Collision Detection*, 5.1.9; degenerate segments are points).
+    """
+    rx = p1x - p2x
+    ry = p1y - p2y
+    a = d1x * d1x + d1y * d1y
+    e = d2x * d2x + d2y * d2y
+    f = d2x * rx + d2y * ry
+    if a == 0.0 and e == 0.0:
+        return 0.0, 0.0
+    if a == 0.0:
+        return 0.0, _clamp01(f / e)
+    c = d1x * rx + d1y * ry
+    if e == 0.0:
+        return _clamp01(-c / a), 0.0
+    b = d1x * d2x + d1y * d2y
+    denom = a * e - b * b
+    s = _clamp01((b * f - c * e) / denom) if denom > 0.0 else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        return _clamp01(-c / a), 0.0
+    if t > 1.0:
+        return _clamp01((b - c) / a), 1.0
+    return s, t
+
+
+@njit(**KERNEL_FLAGS)
+def _crosses(ax, ay, dx, dy, bx, by, ex, ey):
+    """True when the segments ``[a, a + d]`` and ``[b, b + e]`` properly cross (then their
+    closest points coincide and give no direction; rounding would give an arbitrary one)."""
+    o1 = dx * (by - ay) - dy * (bx - ax)
+    o2 = dx * (by + ey - ay) - dy * (bx + ex - ax)
+    o3 = ex * (ay - by) - ey * (ax - bx)
+    o4 = ex * (ay + dy - by) - ey * (ax + dx - bx)
+    return o1 * o2 < 0.0 and o3 * o4 < 0.0
+
+
+@njit(**KERNEL_FLAGS)
+def pair_constraint(px, py, ex, ey, rad, qx, qy, fx, fy, other_rad, self_first):
+    """Agent A's half of the constraint of the pair (A, B).
+
+    ``A`` is at ``p`` with brake future ``[p, p + e]``, ``B`` at ``q`` with ``[q, q + f]``.
+    The direction ``n`` and the strip width are computed in a canonical order
+    (``self_first``: A is the pair's first agent, by agent id), so that both agents of a
+    pair get exactly opposite directions and the same width.
+
+    Returns
+    -------
+    ok : bool
+        False when there is no direction (the agents coincide and neither moves): no line.
+    nx, ny : float
+        Unit direction from A toward B.
+    beta : float
+        A requires ``(n . v) (dt + |v| / (2 a)) <= beta`` (``beta >= 0``).
+    """
+    if self_first:
+        ax, ay, aex, aey = px, py, ex, ey
+        bx, by, bex, bey = qx, qy, fx, fy
+    else:
+        ax, ay, aex, aey = qx, qy, fx, fy
+        bx, by, bex, bey = px, py, ex, ey
+    # Everything relative to the first agent's position.
+    dx = bx - ax
+    dy = by - ay
+    if aex == 0.0 and aey == 0.0 and bex == 0.0 and bey == 0.0:
+        # Both brake futures are points (first order, or agents at rest).
+        cx = dx
+        cy = dy
+    else:
+        s, t = closest_points(0.0, 0.0, aex, aey, dx, dy, bex, bey)
+        cx = (dx + t * bex) - s * aex
+        cy = (dy + t * bey) - s * aey
+        if _crosses(0.0, 0.0, aex, aey, dx, dy, bex, bey):
+            cx = 0.0
+            cy = 0.0
+    norm = math.sqrt(cx * cx + cy * cy)
+    if not norm > 0.0:
+        # The brake futures meet: fall back on the line of sight.
+        cx = dx
+        cy = dy
+        norm = math.sqrt(cx * cx + cy * cy)
+        if not norm > 0.0:
+            return False, 0.0, 0.0, 0.0
+    nx = cx / norm
+    ny = cy / norm
+    # Strip along n: first agent's future below h_a, second's above h_b.
+    h_a = max(0.0, nx * aex + ny * aey)
+    h_b = min(nx * dx + ny * dy, nx * (dx + bex) + ny * (dy + bey))
+    spare = max((h_b - h_a) - (rad + other_rad) * (1.0 + _GAP_MARGIN), 0.0)
+    if self_first:
+        return True, nx, ny, h_a + 0.5 * spare
+    # (For B the strip bound is measured from B's own position, along -n.)
+    own = max(0.0, -(nx * ex + ny * ey))
+    return True, -nx, -ny, own + 0.5 * spare
+
+
+@njit(**KERNEL_FLAGS)
+def edge_constraint(px, py, ex, ey, rad, ax, ay, bx, by):
+    """An agent's constraint against the obstacle edge ``[a, b]`` (it takes the whole spare
+    width).  Same returns as :func:`pair_constraint`."""
+    ux = ax - px
+    uy = ay - py
+    s, t = closest_points(0.0, 0.0, ex, ey, ux, uy, bx - ax, by - ay)
+    cx = (ux + t * (bx - ax)) - s * ex
+    cy = (uy + t * (by - ay)) - s * ey
+    norm = math.sqrt(cx * cx + cy * cy)
+    if _crosses(0.0, 0.0, ex, ey, ux, uy, bx - ax, by - ay):
+        norm = 0.0
+    if not norm > 0.0:
+        # The brake future touches the edge: nearest point of the edge to the agent.
+        _, t0 = closest_points(0.0, 0.0, 0.0, 0.0, ux, uy, bx - ax, by - ay)
+        cx = ux + t0 * (bx - ax)
+        cy = uy + t0 * (by - ay)
+        norm = math.sqrt(cx * cx + cy * cy)
+        if not norm > 0.0:
+            return False, 0.0, 0.0, 0.0
+    nx = cx / norm
+    ny = cy / norm
+    h_a = max(0.0, nx * ex + ny * ey)
+    h_b = min(nx * ux + ny * uy, nx * (bx - px) + ny * (by - py))
+    spare = max((h_b - h_a) - rad * (1.0 + _GAP_MARGIN), 0.0)
+    return True, nx, ny, h_a + spare
+
+
+# --------------------------------------------------------------------------- one agent
+@njit(**KERNEL_FLAGS)
+def _violation(cons, n_cons, vx, vy, k):
+    """Largest ``(n . v) k - beta`` over the constraints (``k = dt + |v| / (2a)``)."""
+    worst = -np.inf
+    for c in range(n_cons):
+        g = (cons[c, 0] * vx + cons[c, 1] * vy) * k - cons[c, 2]
+        if g > worst:
+            worst = g
+    return worst
+
+
+@njit(**KERNEL_FLAGS)
+def _feasible(cons, n_cons, vx, vy, accel, time_step):
+    k = time_step
+    if accel < np.inf:
+        k = time_step + math.sqrt(vx * vx + vy * vy) / (2.0 * accel)
+    for c in range(n_cons):
+        if (cons[c, 0] * vx + cons[c, 1] * vy) * k > cons[c, 2]:
+            return False
+    return True
+
+
+@njit(**KERNEL_FLAGS)
+def _push(lines, k, ux, uy, h):
+    """Half-plane ``u . x <= h`` as an LP line (allowed side left of the direction)."""
+    lines[k, 0] = ux * h
+    lines[k, 1] = uy * h
+    lines[k, 2] = -uy
+    lines[k, 3] = ux
+    return k + 1
+
+
+@njit(**KERNEL_FLAGS)
+def _inside(lines, n_lines, radius, x, y, tol):
+    if x * x + y * y > (radius + tol) * (radius + tol):
+        return False
+    for k in range(n_lines):
+        if lines[k, 2] * (lines[k, 1] - y) - lines[k, 3] * (lines[k, 0] - x) > tol:
+            return False
+    return True
+
+
+@njit(**KERNEL_FLAGS)
+def closest_enumerated(lines, n_lines, radius, opt_x, opt_y):
+    """Closest point to ``opt`` in the disc of ``radius`` and the LP half-planes, found by
+    enumerating the candidate vertices (``opt`` clamped to the disc, its projection on each
+    line, line-circle and line-line intersections); O(L^3).
+
+    The fallback when RVO2's LP2 gives up (it treats lines within 1e-5 rad as parallel and
+    may then report a non-empty set as empty).  Returns ``(ok, x, y)``; ``ok`` is False when
+    the set is empty (up to ``1e-14`` relative).
+    """
+    tol = 1e-14 * (radius + abs(opt_x) + abs(opt_y) + 1.0)
+    best = np.inf
+    bx = 0.0
+    by = 0.0
+    found = False
+    r_o = math.sqrt(opt_x * opt_x + opt_y * opt_y)
+    cx = opt_x
+    cy = opt_y
+    if r_o > radius:
+        cx = opt_x * (radius / r_o)
+        cy = opt_y * (radius / r_o)
+    for k in range(-1, n_lines):
+        for j in range(k, n_lines):
+            # (k, j) = (-1, -1): the clamped optimum; (k, k): projection on line k and its
+            # circle intersections; (k, j): intersection of lines k and j.
+            n_c = 0
+            xs = np.empty(3)
+            ys = np.empty(3)
+            if k == -1 and j == -1:
+                xs[0] = cx
+                ys[0] = cy
+                n_c = 1
+            elif k == -1:
+                continue
+            else:
+                ux = lines[k, 3]
+                uy = -lines[k, 2]
+                h = ux * lines[k, 0] + uy * lines[k, 1]
+                if j == k:
+                    t = ux * opt_x + uy * opt_y - h
+                    xs[0] = opt_x - t * ux
+                    ys[0] = opt_y - t * uy
+                    disc = radius * radius - h * h
+                    n_c = 1
+                    if disc >= 0.0:
+                        root = math.sqrt(disc)
+                        xs[1] = h * ux - root * uy
+                        ys[1] = h * uy + root * ux
+                        xs[2] = h * ux + root * uy
+                        ys[2] = h * uy - root * ux
+                        n_c = 3
+                else:
+                    vx = lines[j, 3]
+                    vy = -lines[j, 2]
+                    g = vx * lines[j, 0] + vy * lines[j, 1]
+                    det = ux * vy - uy * vx
+                    if abs(det) <= 1e-12:
+                        continue
+                    xs[0] = (h * vy - uy * g) / det
+                    ys[0] = (ux * g - h * vx) / det
+                    n_c = 1
+            for c in range(n_c):
+                x = xs[c]
+                y = ys[c]
+                if not _inside(lines, n_lines, radius, x, y, tol):
+                    continue
+                d = (x - opt_x) * (x - opt_x) + (y - opt_y) * (y - opt_y)
+                if d < best:
+                    best = d
+                    bx = x
+                    by = y
+                    found = True
+    return found, bx, by
+
+
+@njit(**KERNEL_FLAGS)
+def _solve(lines, n_lines, radius, opt_x, opt_y):
+    """LP2 (closest point), or the enumeration when LP2 gives up."""
+    fail, x, y = linear_program2(lines, n_lines, radius, opt_x, opt_y, False)
+    if fail >= n_lines:
+        return True, x, y
+    return closest_enumerated(lines, n_lines, radius, opt_x, opt_y)
+
+
+@njit(**KERNEL_FLAGS)
+def solve_agent(cons, n_cons, vx, vy, qx, qy, speed, accel, time_step, lines):
+    """Final velocity of one agent from its constraints.
+
+    Parameters
+    ----------
+    cons : (>= n_cons, 3) float64
+        Rows ``(n_x, n_y, beta)``: the agent requires ``(n . v) (dt + |v| / (2a)) <= beta``.
+    vx, vy : float
+        Current velocity ``V`` (m/s).
+    qx, qy : float
+        Proposed velocity (m/s).
+    speed, accel, time_step : float
+        ``max_speed`` (m/s), ``max_accel`` (m/s^2, ``inf`` = first order), ``dt`` (s).
+    lines : (>= n_cons + 1, 4) float64
+        Scratch for the linear program.
+
+    Returns
+    -------
+    changed : bool
+        False when the proposal is returned untouched.
+    x, y : float
+        The final velocity.
+    """
+    first = not accel < np.inf
+    # ---- the proposal, if it is admissible (bit for bit untouched)
+    q_sq = qx * qx + qy * qy
+    ok = q_sq <= speed * speed * (1.0 + _LIMIT_TOL)
+    if ok and not first:
+        wx = qx - vx
+        wy = qy - vy
+        lim = accel * time_step
+        ok = wx * wx + wy * wy <= lim * lim * (1.0 + _LIMIT_TOL)
+    if ok and _feasible(cons, n_cons, qx, qy, accel, time_step):
+        return False, qx, qy
+
+    if first:
+        # ---- first order: closest point to the proposal in the speed disc and half-planes
+        # n . v <= beta / dt (all contain v = 0).
+        inv_dt = 1.0 / time_step
+        n_lines = 0
+        for c in range(n_cons):
+            h = cons[c, 2] * inv_dt
+            n_lines = _push(lines, n_lines, cons[c, 0], cons[c, 1],
+                            h - _MARGIN * (h + speed))
+        ok, x, y = _solve(lines, n_lines, speed, qx, qy)
+        if ok and _feasible(cons, n_cons, x, y, accel, time_step):
+            return True, x, y
+        # The tightened set is empty (zero width: squeezed between touching neighbours):
+        # v = 0 satisfies every constraint exactly.
+        return True, 0.0, 0.0
+
+    # ---- second order
+    bx, by, _, _ = brake_future(vx, vy, accel, time_step)
+    v_len = math.sqrt(vx * vx + vy * vy)
+    b_len = math.sqrt(bx * bx + by * by)
+    lim = accel * time_step
+    cap_max = min(speed, v_len + lim)
+    best_d = np.inf
+    best_x = bx
+    best_y = by
+    if cap_max > b_len:
+        for j in range(_N_CAPS, 0, -1):
+            cap = b_len + (cap_max - b_len) * j / _N_CAPS
+            if j == _N_CAPS:
+                cap = cap_max
+            k = time_step + cap / (2.0 * accel)
+            inv_k = 1.0 / k
+            n_lines = 0
+            if cap < lim - v_len:
+                # The speed disc lies inside the acceleration disc: solve in v, disc = cap.
+                for c in range(n_cons):
+                    h = cons[c, 2] * inv_k
+                    n_lines = _push(lines, n_lines, cons[c, 0], cons[c, 1],
+                                    h - _MARGIN * (h + cap))
+                ok, x, y = _solve(lines, n_lines, cap, qx, qy)
+            else:
+                # Solve in w = v - V on the acceleration disc; the cap |v| <= cap as the
+                # radical line of the two circles: with |w| <= a dt it implies |v| <= cap.
+                scale = v_len + lim + cap
+                if cap < v_len + lim:
+                    ux = vx / v_len
+                    uy = vy / v_len
+                    h = (cap * cap - v_len * v_len - lim * lim) / (2.0 * v_len)
+                    n_lines = _push(lines, n_lines, ux, uy, h - _MARGIN * scale)
+                for c in range(n_cons):
+                    h = cons[c, 2] * inv_k - (cons[c, 0] * vx + cons[c, 1] * vy)
+                    n_lines = _push(lines, n_lines, cons[c, 0], cons[c, 1],
+                                    h - _MARGIN * (abs(h) + scale))
+                ok, wx, wy = _solve(lines, n_lines, lim, qx - vx, qy - vy)
+                x = vx + wx
+                y = vy + wy
+            if not ok:
+                continue
+            if not _feasible(cons, n_cons, x, y, accel, time_step):
+                continue
+            dist = (x - qx) * (x - qx) + (y - qy) * (y - qy)
+            if dist < best_d:
+                best_d = dist
+                best_x = x
+                best_y = y
+    return True, best_x, best_y
+
+
+# --------------------------------------------------------------------------- the crowd
+@njit(**KERNEL_FLAGS)
+def safety_work_size(n):
+    """Length of the int64 workspace :func:`safety_driver` needs for ``n`` agents (its float
+    workspace is ``(17, n)``)."""
+    return grid_work_size(n) + n
+
+
+@njit(**KERNEL_FLAGS)
+def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+           iwork, fwork):
+    """Reaches, the grid, and the agent data in grid order (serial, O(n))."""
+    n = positions.shape[0]
+    g = grid_work_size(n)
+    visit = iwork[g:g + n]
+    # Pass 1 (by id): each agent's reach without the global term, its brake future, and the
+    # largest radius plus brake-future length (which bounds the reach any agent can need).
+    base = fwork[_ID_BASE]
+    base_obst = fwork[_ID_BASE_OBST]
+    id_ex = fwork[_ID_EX]
+    id_ey = fwork[_ID_EY]
+    big = 0.0
+    base_max = 0.0
+    for i in range(n):
+        b_i, bo_i, ex, ey, e_len = _reach(i, velocities, proposals, radius, max_speed,
+                                          max_accel, time_step)
+        base[i] = b_i
+        base_obst[i] = bo_i
+        id_ex[i] = ex
+        id_ey[i] = ey
+        big = max(big, radius[i] + e_len)
+        base_max = max(base_max, b_i)
+    # Cells as large as the largest reach: every agent's neighbours lie in the 3 x 3 cells
+    # around it (range_scan).
+    h = (base_max + big) * (1.0 + _REACH_REL) + _REACH_ABS
+    x0, x1, y0, y1 = _bounding_box(positions)
+    h = max(h, max(x1 - x0, y1 - y0) / 2.0**30)
+    order, sx, sy, scx, scy, cell_start, params, iparams, table = build_grid_into(
+        positions, h, iwork, fwork
+    )
+    sv = fwork
+    for s in range(n):
+        visit[s] = s
+        i = order[s]
+        sv[_VX, s] = velocities[i, 0]
+        sv[_VY, s] = velocities[i, 1]
+        sv[_QX, s] = proposals[i, 0]
+        sv[_QY, s] = proposals[i, 1]
+        sv[_RAD, s] = radius[i]
+        sv[_SPEED, s] = max_speed[i]
+        sv[_ACC, s] = max_accel[i]
+        sv[_EX, s] = id_ex[i]
+        sv[_EY, s] = id_ey[i]
+        sv[_RHO, s] = (base[i] + big) * (1.0 + _REACH_REL) + _REACH_ABS
+        sv[_RHO_OBST, s] = base_obst[i] * (1.0 + _REACH_REL) + _REACH_ABS
+    return order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv
+
+
+@njit(**KERNEL_FLAGS)
+def _reach(i, velocities, proposals, radius, max_speed, max_accel, time_step):
+    """Agent ``i``'s search ranges before the global term and slack: ``(r_i + 2 ell + |B_i|,
+    r_i + ell + |B_i|, ex, ey, |B_i|)``.
+
+    ``ell`` bounds the length of any future ``F_i(v)`` the filter can return; a neighbour
+    whose brake future is farther than ``r_i + r_j + 2 ell`` from ``B_i`` cannot constrain it
+    (docs/safety.md, "reach").
+    """
+    vx = velocities[i, 0]
+    vy = velocities[i, 1]
+    a = max_accel[i]
+    bx, by, ex, ey = brake_future(vx, vy, a, time_step)
+    q = math.sqrt(proposals[i, 0] ** 2 + proposals[i, 1] ** 2)
+    s = max_speed[i]
+    if a < np.inf:
+        s = min(s, math.sqrt(vx * vx + vy * vy) + a * time_step)
+        s = max(s, math.sqrt(bx * bx + by * by))
+    s = max(s, q) * (1.0 + _LIMIT_TOL)
+    ell = s * time_step
+    if a < np.inf:
+        ell = s * (time_step + s / (2.0 * a))
+    e_len = math.sqrt(ex * ex + ey * ey)
+    return radius[i] + 2.0 * ell + e_len, radius[i] + ell + e_len, ex, ey, e_len
+
+
+@njit(**KERNEL_FLAGS)
+def range_scan(s, range_sq, sx, sy, scx, scy, cell_start, iparams, table, slots, k_max):
+    """Sorted slots of all agents strictly within ``sqrt(range_sq)`` of slot ``s`` (itself
+    excluded), in the grid of :func:`orcaform.orca.neighbors.build_grid_into`; the cell size
+    must be at least the range, so the 3 x 3 cells around the agent hold them all.
+
+    Writes up to ``k_max`` of them into ``slots`` and returns how many there are (which may
+    exceed ``k_max``: then call again with a larger buffer).
+    """
+    nx = iparams[0]
+    ny = iparams[1]
+    hashed = iparams[2] != 0
+    qx = sx[s]
+    qy = sy[s]
+    cx = scx[s]
+    cy = scy[s]
+    count = 0
+    for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            if hashed:
+                b = _find_cell(gx, gy, table)
+                if b < 0:
+                    continue
+            else:
+                b = gy * nx + gx
+            for t in range(cell_start[b], cell_start[b + 1]):
+                if t == s:
+                    continue
+                dx = qx - sx[t]
+                dy = qy - sy[t]
+                if dx * dx + dy * dy < range_sq:
+                    if count < k_max:
+                        slots[count] = t
+                    count += 1
+    return count
+
+
+@njit(**KERNEL_FLAGS)
+def _safety_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
+                  visit, sv, ob_point, ob_next, ob_tree_vertex, ob_tree_left,
+                  ob_tree_right, out, changed):
+    """The agents in sorted slots ``visit[c * _CHUNK:(c + 1) * _CHUNK]``: neighbours,
+    constraints, final velocity into ``out[i]``, and ``changed[i]`` (1 if altered).
+
+    Cheap path first: the proposal is checked against each constraint as it is computed, and
+    only an agent whose proposal fails one gets its constraint table built and solved.
+    """
+    n = order.shape[0]
+    m = ob_point.shape[0]
+    v0 = c * _CHUNK
+    v1 = min(n, v0 + _CHUNK)
+    k_buf = _K
+    nbr = np.empty(k_buf, dtype=np.int64)
+    cons = np.empty((k_buf + m, 3))
+    lines = np.empty((k_buf + m + 1, 4))
+    ob_dist = np.empty(max(m, 1))
+    ob_id = np.empty(max(m, 1), dtype=np.int64)
+    ob_stack = np.empty(m + 1, dtype=np.int64)
+    res = np.empty((_CHUNK, 3))
+    for v in range(v0, v1):
+        row = v - v0
+        s = visit[v]
+        px = sx[s]
+        py = sy[s]
+        ex = sv[_EX, s]
+        ey = sv[_EY, s]
+        rad = sv[_RAD, s]
+        qx = sv[_QX, s]
+        qy = sv[_QY, s]
+        vx = sv[_VX, s]
+        vy = sv[_VY, s]
+        speed = sv[_SPEED, s]
+        accel = sv[_ACC, s]
+        me = order[s]
+        r_sq = sv[_RHO, s] * sv[_RHO, s]
+        k_n = range_scan(s, r_sq, sx, sy, scx, scy, cell_start, iparams, table, nbr,
+                         nbr.shape[0])
+        if k_n > nbr.shape[0]:
+            # More agents in reach than the buffer holds: grow it and scan again.
+            nbr = np.empty(k_n, dtype=np.int64)
+            cons = np.empty((k_n + m, 3))
+            lines = np.empty((k_n + m + 1, 4))
+            range_scan(s, r_sq, sx, sy, scx, scy, cell_start, iparams, table, nbr, k_n)
+        # ---- cheap path: is the proposal admissible?
+        k_q = time_step
+        if accel < np.inf:
+            k_q = time_step + math.sqrt(qx * qx + qy * qy) / (2.0 * accel)
+        bad = qx * qx + qy * qy > speed * speed * (1.0 + _LIMIT_TOL)
+        if not bad and accel < np.inf:
+            lim = accel * time_step
+            bad = (qx - vx) ** 2 + (qy - vy) ** 2 > lim * lim * (1.0 + _LIMIT_TOL)
+        k = 0
+        while not bad and k < k_n:
+            t = nbr[k]
+            ok, nx, ny, beta = pair_constraint(
+                px, py, ex, ey, rad, sx[t], sy[t], sv[_EX, t], sv[_EY, t], sv[_RAD, t],
+                me < order[t],
+            )
+            if ok and (nx * qx + ny * qy) * k_q > beta:
+                bad = True
+            k += 1
+        k_o = 0
+        if m > 0:
+            r_o = sv[_RHO_OBST, s]
+            k_o = obstacle_edges_near(px, py, r_o * r_o, ob_point, ob_next, ob_tree_vertex,
+                                      ob_tree_left, ob_tree_right, ob_dist, ob_id, ob_stack)
+            k = 0
+            while not bad and k < k_o:
+                o1 = ob_id[k]
+                o2 = ob_next[o1]
+                ok, nx, ny, beta = edge_constraint(
+                    px, py, ex, ey, rad, ob_point[o1, 0], ob_point[o1, 1], ob_point[o2, 0],
+                    ob_point[o2, 1],
+                )
+                if ok and (nx * qx + ny * qy) * k_q > beta:
+                    bad = True
+                k += 1
+        if not bad:
+            res[row, 0] = qx
+            res[row, 1] = qy
+            res[row, 2] = 0.0
+            continue
+        # ---- the proposal fails: all constraints, then the projection
+        n_cons = 0
+        for k in range(k_n):
+            t = nbr[k]
+            ok, nx, ny, beta = pair_constraint(
+                px, py, ex, ey, rad, sx[t], sy[t], sv[_EX, t], sv[_EY, t], sv[_RAD, t],
+                me < order[t],
+            )
+            if ok:
+                cons[n_cons, 0] = nx
+                cons[n_cons, 1] = ny
+                cons[n_cons, 2] = beta
+                n_cons += 1
+        for k in range(k_o):
+            o1 = ob_id[k]
+            o2 = ob_next[o1]
+            ok, nx, ny, beta = edge_constraint(
+                px, py, ex, ey, rad, ob_point[o1, 0], ob_point[o1, 1], ob_point[o2, 0],
+                ob_point[o2, 1],
+            )
+            if ok:
+                cons[n_cons, 0] = nx
+                cons[n_cons, 1] = ny
+                cons[n_cons, 2] = beta
+                n_cons += 1
+        ch, x, y = solve_agent(cons, n_cons, vx, vy, qx, qy, speed, accel, time_step, lines)
+        res[row, 0] = x
+        res[row, 1] = y
+        res[row, 2] = 1.0 if ch else 0.0
+    for v in range(v0, v1):
+        i = order[visit[v]]
+        out[i, 0] = res[v - v0, 0]
+        out[i, 1] = res[v - v0, 1]
+        changed[i] = res[v - v0, 2] != 0.0
+
+
+@njit(**PARALLEL_FLAGS)
+def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+                  ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, serial,
+                  out, changed, iwork, fwork):
+    """The safety layer for all agents (callable from numba code).
+
+    Parameters
+    ----------
+    positions, velocities, proposals : (n, 2) float64, C-contiguous
+        ``P``, current velocities ``V`` and the avoidance method's proposals ``v``.
+    radius, max_speed, max_accel : (n,) float64
+        Validated (radius > 0, max_speed >= 0, max_accel > 0 or ``inf`` = first order).
+    time_step : float
+        ``dt`` (s), > 0.
+    ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right
+        From :class:`orcaform.orca.Obstacles` (``point, next, tree_vertex, tree_left,
+        tree_right``; zero-length arrays for none).
+    serial : bool
+        Run the chunks in a plain loop (small crowds, one thread) instead of ``prange``.
+    out : (n, 2) float64
+        Output: final velocities (``out[i] == proposals[i]`` bit for bit when unchanged).
+    changed : (n,) bool
+        Output: True where the filter altered the proposal.
+    iwork : (>= safety_work_size(n),) int64
+    fwork : (17, n) float64
+        Scratch, overwritten.
+    """
+    n = positions.shape[0]
+    if n == 0:
+        return
+    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit,
+     sv) = _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+                   iwork, fwork)
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    if serial:
+        for c in range(n_chunks):
+            _safety_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparams,
+                          table, visit, sv, ob_point, ob_next, ob_tree_vertex,
+                          ob_tree_left, ob_tree_right, out, changed)
+    else:
+        for c in prange(n_chunks):
+            _safety_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparams,
+                          table, visit, sv, ob_point, ob_next, ob_tree_vertex,
+                          ob_tree_left, ob_tree_right, out, changed)
+
+
+# --------------------------------------------------------------------------- Python tier
+_WORK = threading.local()
+_EMPTY = Obstacles.empty()
+
+
+def _workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """This thread's scratch for the driver, reused while ``n`` stays the same."""
+    work = getattr(_WORK, "arrays", None)
+    if work is None or work[1].shape[1] != n:
+        work = (np.empty(int(safety_work_size(n)), dtype=np.int64), np.empty((_FROWS, n)))
+        _WORK.arrays = work
+    return work
+
+
+def _accel_array(value: Any, n: int) -> np.ndarray:
+    """``max_accel``: None (first order), a scalar or (n,), each > 0 or ``inf``."""
+    if value is None:
+        return _broadcast(np.array([np.inf]), n)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"max_accel must be a real scalar or an array of shape ({n},), got "
+                         f"{value!r} ({exc})") from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    elif arr.shape != (n,):
+        raise InputError(f"max_accel must be a scalar or have shape ({n},), got shape "
+                         f"{arr.shape}")
+    bad = np.isnan(arr) | (arr <= 0.0)
+    if np.any(bad):
+        j = int(np.flatnonzero(bad)[0])
+        where = "" if np.ndim(value) == 0 else f" (agent {j})"
+        raise InputError(f"max_accel must be > 0 (inf = unbounded), got {float(arr[j])!r}"
+                         f"{where}")
+    return np.ascontiguousarray(arr)
+
+
+def _run(pos, vel, prop, rad, speed, acc, dt, obstacles) -> tuple[np.ndarray, np.ndarray]:
+    n = pos.shape[0]
+    out = np.empty_like(prop)
+    changed = np.zeros(n, dtype=np.bool_)
+    iwork, fwork = _workspace(n)
+    serial = n < _PARALLEL_MIN_AGENTS or numba.get_num_threads() == 1
+    ob = (obstacles.point, obstacles.next, obstacles.tree_vertex, obstacles.tree_left,
+          obstacles.tree_right)
+    if serial:
+        safety_driver(pos, vel, prop, rad, speed, acc, dt, *ob, True, out, changed, iwork,
+                      fwork)
+        return out, changed
+    before = numba.get_parallel_chunksize()
+    numba.set_parallel_chunksize(1)
+    try:
+        safety_driver(pos, vel, prop, rad, speed, acc, dt, *ob, False, out, changed, iwork,
+                      fwork)
+    finally:
+        numba.set_parallel_chunksize(before)
+    return out, changed
+
+
+def _obstacles(obstacles: Any) -> Obstacles:
+    if obstacles is None:
+        return _EMPTY
+    if not isinstance(obstacles, Obstacles):
+        raise InputError(
+            f"obstacles must be an orcaform.orca.Obstacles or None, got {type(obstacles).__name__}"
+        )
+    return obstacles
+
+
+def safe_velocities(
+    positions: ArrayLike,
+    velocities: ArrayLike,
+    proposals: ArrayLike,
+    *,
+    time_step: float,
+    radius: ArrayLike,
+    max_speed: ArrayLike,
+    max_accel: ArrayLike | None = None,
+    obstacles: Obstacles | None = None,
+    return_changed: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Final velocities after the safety layer (see the module docstring and docs/safety.md).
+
+    Parameters
+    ----------
+    positions : array-like (n, 2)
+        Agent positions ``P`` (m).
+    velocities : array-like (n, 2)
+        Current velocities ``V`` (m/s), the ones the agents move with now.
+    proposals : array-like (n, 2)
+        Velocities proposed by the avoidance method for the coming step (m/s).
+    time_step : float
+        ``dt`` (s), > 0; the agents then move ``P <- P + v dt``.
+    radius : float or array-like (n,)
+        Radii (m), > 0.
+    max_speed : float or array-like (n,)
+        Speed limits (m/s), >= 0.
+    max_accel : float or array-like (n,), optional
+        Acceleration limits (m/s^2), > 0; ``inf`` or None = unbounded (first order).
+    obstacles : Obstacles, optional
+        Static obstacles; None for none.
+    return_changed : bool
+        Also return the (n,) bool array of agents whose proposal was altered.
+
+    Returns
+    -------
+    ndarray (n, 2) float64
+        Final velocities; rows not altered equal the proposals bit for bit.
+
+    Examples
+    --------
+    Two agents 2.1 m apart (radii 1) heading into each other at 1 m/s with ``dt = 1`` would
+    overlap; each is slowed to use half of the 0.1 m gap:
+
+    >>> import numpy as np
+    >>> p = np.array([[0.0, 0.0], [2.1, 0.0]])
+    >>> v = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    >>> out = safe_velocities(p, v, v, time_step=1.0, radius=1.0, max_speed=1.0)
+    >>> np.round(out, 12).tolist()
+    [[0.05, 0.0], [-0.05, 0.0]]
+    """
+    pos = _state_array(positions, "positions", None)
+    n = pos.shape[0]
+    vel = _state_array(velocities, "velocities", n)
+    prop = _state_array(proposals, "proposals", n)
+    dt = _scalar(time_step, "time_step")
+    rad = _param_array(radius, "radius", n, positive=True)
+    speed = _param_array(max_speed, "max_speed", n, positive=True, allow_zero=True)
+    acc = _accel_array(max_accel, n)
+    out, changed = _run(pos, vel, prop, rad, speed, acc, dt, _obstacles(obstacles))
+    return (out, changed) if return_changed else out
+
+
+class SafetyFilter:
+    """:func:`safe_velocities` with the parameters validated once, for repeated calls.
+
+    Parameters
+    ----------
+    n : int
+        Number of agents.
+    time_step, radius, max_speed, max_accel, obstacles
+        As for :func:`safe_velocities`.
+
+    Calling it with ``(positions, velocities, proposals)`` returns ``(final, changed)``.
+    """
+
+    def __init__(self, n: int, *, time_step: float, radius: ArrayLike, max_speed: ArrayLike,
+                 max_accel: ArrayLike | None = None, obstacles: Obstacles | None = None):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise InputError(f"n must be a non-negative integer, got {n!r}")
+        self.n = int(n)
+        self._dt = _scalar(time_step, "time_step")
+        self._rad = _param_array(radius, "radius", self.n, positive=True).copy()
+        self._speed = _param_array(max_speed, "max_speed", self.n, positive=True,
+                                   allow_zero=True).copy()
+        self._acc = _accel_array(max_accel, self.n)
+        self._obstacles = _obstacles(obstacles)
+
+    def __call__(self, positions: ArrayLike, velocities: ArrayLike,
+                 proposals: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """``(final (n, 2), changed (n,) bool)`` for this state."""
+        pos = _state_array(positions, "positions", self.n)
+        vel = _state_array(velocities, "velocities", self.n)
+        prop = _state_array(proposals, "proposals", self.n)
+        return _run(pos, vel, prop, self._rad, self._speed, self._acc, self._dt,
+                    self._obstacles)

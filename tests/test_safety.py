@@ -1,0 +1,337 @@
+"""The safety layer (orcaform.safety): naive reference, invariants, loop wiring."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import naive_safety as naive
+from orcaform.errors import InputError
+from orcaform.orca import Obstacles
+from orcaform.safety import SafetyFilter, safe_velocities
+
+# ----------------------------------------------------------------------------- scenes
+
+
+@st.composite
+def scenes(draw, second_order: bool, obstacles: bool = False):
+    n = draw(st.integers(1, 9))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    box = draw(st.sampled_from([3.0, 6.0, 12.0]))
+    P = rng.uniform(-box, box, (n, 2))
+    radius = rng.uniform(0.2, 0.8, n)
+    speed = rng.uniform(0.5, 3.0, n)
+    dt = draw(st.sampled_from([0.05, 0.1, 0.25, 0.5]))
+    V = rng.normal(size=(n, 2)) * speed[:, None] * 0.5
+    Vs = np.hypot(*V.T)
+    V *= np.minimum(1.0, speed / Vs)[:, None]
+    Q = rng.normal(size=(n, 2)) * speed[:, None]
+    accel = None
+    if second_order:
+        accel = rng.uniform(0.5, 8.0, n)
+        # proposals anywhere: inside and outside the acceleration disc
+        Q = V + rng.normal(size=(n, 2)) * (accel * dt)[:, None] * draw(
+            st.sampled_from([0.5, 1.0, 3.0]))
+    if draw(st.booleans()):
+        # duplicates of proposals / symmetric cases are the hard ones for the LP
+        Q[:] = Q[0]
+    polys = []
+    if obstacles:
+        k = draw(st.integers(1, 2))
+        for _ in range(k):
+            c = rng.uniform(-box, box, 2)
+            w, h = rng.uniform(0.3, 2.0, 2)
+            polys.append(np.array([[c[0] - w, c[1] - h], [c[0] + w, c[1] - h],
+                                   [c[0] + w, c[1] + h], [c[0] - w, c[1] + h]]))
+        if draw(st.booleans()):
+            polys.append(np.array([rng.uniform(-box, box, 2), rng.uniform(-box, box, 2)]))
+    return P, V, Q, radius, speed, dt, accel, polys
+
+
+def _run(P, V, Q, radius, speed, dt, accel, polys):
+    obst = Obstacles(polys) if polys else None
+    return safe_velocities(P, V, Q, time_step=dt, radius=radius, max_speed=speed,
+                           max_accel=accel, obstacles=obst, return_changed=True)
+
+
+def _min_dist_segment(d, u):
+    """min over t in [0, 1] of |d + t u|."""
+    uu = float(u @ u)
+    t = 0.0 if uu == 0.0 else min(1.0, max(0.0, -float(d @ u) / uu))
+    return float(np.hypot(*(d + t * u)))
+
+
+def _edges(polys):
+    out = []
+    for p in polys:
+        k = p.shape[0]
+        pairs = [(0, 1)] if k == 2 else [(a, (a + 1) % k) for a in range(k)]
+        out += [(p[a], p[b]) for a, b in pairs]
+    return out
+
+
+def _point_edge(p, a, b):
+    e = b - a
+    t = min(1.0, max(0.0, float((p - a) @ e) / float(e @ e)))
+    return float(np.hypot(*(p - a - t * e)))
+
+
+def _path_edge_min(p, step, a, b, samples=65):
+    # the distance from a point moving on a segment to an edge is convex along the segment;
+    # a fine sample plus the endpoints is an upper bound on the true minimum used only in
+    # the "not deeper" direction below, so it cannot hide a violation larger than the grid.
+    ts = np.linspace(0.0, 1.0, samples)
+    return min(_point_edge(p + t * step, a, b) for t in ts)
+
+
+# Distances in these scenes are O(10 m): 1e-9 m covers rounding of float64 positions and of
+# the LP (whose lines are tightened by 1e-13 relative, docs/safety.md) many times over.
+TOL = 1e-9
+
+
+# ----------------------------------------------------------------------------- first order
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenes(second_order=False, obstacles=True))
+def test_first_order_matches_naive(scene):
+    P, V, Q, radius, speed, dt, accel, polys = scene
+    out, changed = _run(*scene)
+    ref, ref_changed = naive.safe_velocities(P, V, Q, dt, radius, speed, None, polys)
+    np.testing.assert_array_equal(changed, ref_changed)
+    # Unchanged rows are the proposal bit for bit; changed ones are the closest admissible
+    # point, which both find to ~1e-12 (the kernel's lines are tightened by 1e-13 relative).
+    np.testing.assert_array_equal(out[~changed], Q[~changed])
+    np.testing.assert_allclose(out, ref, atol=1e-7)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenes(second_order=False, obstacles=True))
+def test_first_order_invariants(scene):
+    P, V, Q, radius, speed, dt, accel, polys = scene
+    out, changed = _run(*scene)
+    n = P.shape[0]
+    sp = np.hypot(*out.T)
+    # |v| <= max_speed: LP answers lie in the disc up to rounding; proposals are inside.
+    assert np.all(sp <= speed * (1 + 5e-10) + 1e-12)
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = P[j] - P[i]
+            R = radius[i] + radius[j]
+            d0 = float(np.hypot(*d))
+            low = _min_dist_segment(d, (out[j] - out[i]) * dt)
+            # no new overlap within the step; an existing one does not deepen
+            assert low >= min(R, d0) - TOL, (i, j, low, R, d0)
+    for i in range(n):
+        for a, b in _edges(polys):
+            d0 = _point_edge(P[i], a, b)
+            low = _path_edge_min(P[i], out[i] * dt, a, b)
+            assert low >= min(radius[i], d0) - TOL
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 40))
+def test_untouched_when_nothing_is_close(seed, n):
+    rng = np.random.default_rng(seed)
+    # agents on a coarse lattice, 10 m apart, radius <= 1, |v| <= 2, dt <= 1: nobody can
+    # reach anybody within a step, so every proposal must come back bit for bit.
+    side = int(math.ceil(math.sqrt(n)))
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+    P = g * 10.0 + rng.uniform(-0.5, 0.5, (n, 2))
+    Q = rng.normal(size=(n, 2))
+    Q *= np.minimum(1.0, 2.0 / np.hypot(*Q.T))[:, None]
+    V = rng.normal(size=(n, 2))
+    out, changed = safe_velocities(P, V, Q, time_step=1.0, radius=rng.uniform(0.1, 1.0, n),
+                                   max_speed=2.0, return_changed=True)
+    assert not changed.any()
+    assert out.tobytes() == Q.tobytes()
+
+
+def test_head_on_pair_each_takes_half():
+    p = np.array([[0.0, 0.0], [2.1, 0.0]])
+    v = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    out = safe_velocities(p, v, v, time_step=1.0, radius=1.0, max_speed=1.0)
+    # each closes half of the 0.1 m gap (minus the 1e-9 relative margin and LP tightening)
+    np.testing.assert_allclose(out, [[0.05, 0.0], [-0.05, 0.0]], atol=1e-8)
+    assert out[0, 0] <= 0.05 and out[1, 0] >= -0.05
+
+
+def test_overlapping_pair_may_not_approach():
+    p = np.array([[0.0, 0.0], [1.5, 0.0]])          # radii 1: overlap 0.5
+    v = np.array([[1.0, 1.0], [-1.0, 0.0]])
+    out = safe_velocities(p, v, v, time_step=0.5, radius=1.0, max_speed=2.0)
+    assert out[0, 0] <= 1e-12 and out[1, 0] >= -1e-12
+    assert out[0, 1] == pytest.approx(1.0)           # the tangential part is kept
+
+
+def test_agent_stops_at_wall_edge_on():
+    # an agent moving exactly along the line of a wall segment, toward its tip: RVO2's
+    # one-sided edges would not see it; the safety layer does.
+    wall = Obstacles([np.array([[2.0, 0.0], [6.0, 0.0]])])
+    p = np.array([[0.0, 0.0]])
+    v = np.array([[2.0, 0.0]])
+    out = safe_velocities(p, v, v, time_step=1.0, radius=0.5, max_speed=2.0, obstacles=wall)
+    assert out[0, 0] <= 1.5 + 1e-9
+
+
+# ----------------------------------------------------------------------------- second order
+
+
+def _brake_path(p, v, a, dt, steps=4000):
+    """Positions (k, 2) of an agent that brakes from (p, v) (the discrete update)."""
+    out = [p.copy()]
+    for _ in range(steps):
+        s = float(np.hypot(*v))
+        if s <= a * dt:
+            v = np.zeros(2)
+            break
+        v = v * (1 - a * dt / s)
+        p = p + v * dt
+        out.append(p.copy())
+    return np.array(out)
+
+
+def _polyline_min(path_i, path_j):
+    """Smallest distance between two agents moving step by step along their paths
+    (synchronous; each step a straight segment of relative motion)."""
+    k = max(len(path_i), len(path_j))
+    pi = np.vstack([path_i, np.repeat(path_i[-1:], k - len(path_i), 0)])
+    pj = np.vstack([path_j, np.repeat(path_j[-1:], k - len(path_j), 0)])
+    best = np.inf
+    for s in range(k - 1):
+        d = pj[s] - pi[s]
+        u = (pj[s + 1] - pi[s + 1]) - d
+        best = min(best, _min_dist_segment(d, u))
+    return best
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenes(second_order=True, obstacles=True))
+def test_second_order_matches_naive(scene):
+    P, V, Q, radius, speed, dt, accel, polys = scene
+    out, changed = _run(*scene)
+    ref, ref_changed = naive.safe_velocities(P, V, Q, dt, radius, speed, accel, polys)
+    np.testing.assert_array_equal(changed, ref_changed)
+    np.testing.assert_array_equal(out[~changed], Q[~changed])
+    np.testing.assert_allclose(out, ref, atol=1e-7)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenes(second_order=True, obstacles=False))
+def test_second_order_invariants(scene):
+    P, V, Q, radius, speed, dt, accel, polys = scene
+    out, changed = _run(*scene)
+    n = P.shape[0]
+    lim = accel * dt
+    dv = np.hypot(*(out - V).T)
+    # |v - V| <= a dt and |v| <= max(max_speed, |V| - a dt): the LP's disc up to rounding
+    # (|V| <= 10 m/s: 1e-12 absolute is ~100 ulps); an untouched proposal may exceed a limit
+    # by the documented 1e-9 (squared) acceptance tolerance, i.e. 5e-10 relative.
+    assert np.all(dv <= lim * (1 + 5e-10) + 1e-12)
+    sp = np.hypot(*out.T)
+    assert np.all(sp <= np.maximum(speed, np.hypot(*V.T) - lim) * (1 + 5e-10) + 1e-12)
+    # Braking condition: after this step both agents of a pair can brake to a stop without
+    # overlap (min over the whole discrete future), whenever they could before the step;
+    # otherwise their braking futures come no closer than before.
+    for i in range(n):
+        for j in range(i + 1, n):
+            R = radius[i] + radius[j]
+            before = _polyline_min(_brake_path(P[i], V[i], accel[i], dt),
+                                   _brake_path(P[j], V[j], accel[j], dt))
+            b_i = naive.brake(V[i], accel[i], dt)[1]
+            b_j = naive.brake(V[j], accel[j], dt)[1]
+            c = naive.closest(P[i], b_i, P[j], b_j)
+            delta0 = 0.0 if c is None else float(np.hypot(*(c[1] - c[0])))
+            path_i = np.vstack([P[i], _brake_path(P[i] + out[i] * dt, out[i], accel[i], dt)])
+            path_j = np.vstack([P[j], _brake_path(P[j] + out[j] * dt, out[j], accel[j], dt)])
+            after = _polyline_min(path_i, path_j)
+            assert after >= min(R, delta0) - TOL, (i, j, after, R, delta0, before)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_second_order_crowd_never_overlaps(seed):
+    """A closed loop: 12 agents with bounded acceleration, proposals straight at each other,
+    filtered every step; no overlap at any step, and |dV| <= a dt at every step."""
+    rng = np.random.default_rng(seed)
+    n = 12
+    ang = 2 * np.pi * np.arange(n) / n + rng.uniform(-0.1, 0.1, n)
+    P = 6.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    V = np.zeros((n, 2))
+    goal = -P
+    accel = rng.uniform(1.0, 4.0, n)
+    dt = 0.1
+    flt = SafetyFilter(n, time_step=dt, radius=0.5, max_speed=2.0, max_accel=accel)
+    for _ in range(150):
+        g = goal - P
+        Q = g / np.maximum(np.hypot(*g.T), 1e-9)[:, None] * 2.0
+        out, _ = flt(P, V, Q)
+        assert np.all(np.hypot(*(out - V).T) <= accel * dt * (1 + 5e-10) + 1e-12)
+        for i in range(n):
+            for j in range(i + 1, n):
+                low = _min_dist_segment(P[j] - P[i], (out[j] - out[i]) * dt)
+                assert low >= 1.0 - TOL
+        V = out
+        P = P + out * dt
+
+
+# ----------------------------------------------------------------------------- API
+
+
+def test_input_errors():
+    p = np.zeros((2, 2))
+    with pytest.raises(InputError, match="max_accel must be > 0"):
+        safe_velocities(p, p, p, time_step=0.1, radius=1.0, max_speed=1.0, max_accel=0.0)
+    with pytest.raises(InputError, match=r"proposals must have shape \(2, 2\)"):
+        safe_velocities(p, p, np.zeros((3, 2)), time_step=0.1, radius=1.0, max_speed=1.0)
+    with pytest.raises(InputError, match="obstacles must be"):
+        safe_velocities(p, p, p, time_step=0.1, radius=1.0, max_speed=1.0, obstacles=[1])
+
+
+def test_permuting_agents_permutes_output():
+    rng = np.random.default_rng(3)
+    n = 30
+    P = rng.uniform(-5, 5, (n, 2))
+    V = rng.normal(size=(n, 2))
+    Q = rng.normal(size=(n, 2)) * 2
+    perm = rng.permutation(n)
+    for acc in (None, 2.0):
+        a = safe_velocities(P, V, Q, time_step=0.25, radius=0.4, max_speed=2.5, max_accel=acc)
+        b = safe_velocities(P[perm], V[perm], Q[perm], time_step=0.25, radius=0.4,
+                            max_speed=2.5, max_accel=acc)
+        np.testing.assert_array_equal(a[perm], b)
+
+
+def test_parallel_equals_serial():
+    import numba
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    P = rng.uniform(-60, 60, (n, 2))
+    V = rng.normal(size=(n, 2))
+    Q = rng.normal(size=(n, 2))
+    a = safe_velocities(P, V, Q, time_step=0.25, radius=0.5, max_speed=1.5)
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        b = safe_velocities(P, V, Q, time_step=0.25, radius=0.5, max_speed=1.5)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_full_neighbour_list_is_searched_again():
+    # 60 agents packed inside one another's reach: more than the first-pass list holds
+    rng = np.random.default_rng(1)
+    P = rng.uniform(-1.0, 1.0, (60, 2))
+    V = np.zeros((60, 2))
+    Q = rng.normal(size=(60, 2))
+    out, changed = safe_velocities(P, V, Q, time_step=0.1, radius=0.05, max_speed=3.0,
+                                   return_changed=True)
+    ref, _ = naive.safe_velocities(P, V, Q, 0.1, 0.05, 3.0)
+    np.testing.assert_allclose(out, ref, atol=1e-7)
