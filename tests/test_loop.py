@@ -1,7 +1,9 @@
 """The compiled hybrid loop (orcaform.loop) against the Python loop of Simulation.run.
 
 Both loops do the same floating-point operations in the same order, so every recorded array
-must be bit-identical (``np.array_equal``, no tolerance).
+must be bit-identical (``np.array_equal``, no tolerance).  The safety layer
+(``collision_avoidance.safety``, on by default) is not compiled yet: the compiled loop is
+checked with it off (``OFF``), and a run with it on falls back to the Python loop.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from orcaform import loop, simulation
 from orcaform.errors import InputError
 from orcaform.scenario import list_scenarios, load_scenario
 from orcaform.simulation import Simulation, compiled_loop_support
+
+OFF = {"collision_avoidance.safety": False}
 
 FIELDS = ("time", "step", "positions", "velocities", "pref_velocities", "leader_position",
           "leader_velocity", "offsets", "radius", "change_times")
@@ -33,7 +37,7 @@ def assert_same(a, b):
     pytest.param("circle", marks=pytest.mark.slow),  # 250 agents, 3600 steps
 ])
 def test_compiled_loop_equals_python_loop(name):
-    sc = load_scenario(name)
+    sc = load_scenario(name, OFF)
     assert compiled_loop_support(sc) is None
     assert_same(Simulation(sc).run(compiled=True), Simulation(sc).run(compiled=False))
 
@@ -45,13 +49,13 @@ def test_compiled_loop_equals_python_loop(name):
     {"agents.pref_noise": 0.05, "duration": 20.0},
 ])
 def test_compiled_loop_equals_python_loop_variants(overrides):
-    sc = load_scenario("paper-1", overrides)
+    sc = load_scenario("paper-1", {**OFF, **overrides})
     assert_same(Simulation(sc).run(compiled=True), Simulation(sc).run(compiled=False))
 
 
 def test_progress_bar_runs_in_blocks_with_the_same_result():
     # progress=True enters the compiled loop once per 1000 steps (to update the bar).
-    sc = load_scenario("paper-1", {"duration": 120.0})
+    sc = load_scenario("paper-1", {"duration": 120.0, **OFF})
     assert_same(Simulation(sc).run(progress=True), Simulation(sc).run(compiled=False))
 
 
@@ -64,7 +68,7 @@ def test_default_is_the_compiled_loop(monkeypatch):
         return real(*args)
 
     monkeypatch.setattr(loop, "run_steps", counting)
-    sc = load_scenario("paper-1", {"duration": 5.0})
+    sc = load_scenario("paper-1", {"duration": 5.0, **OFF})
     Simulation(sc).run()
     assert calls == [(0, sc.n_steps)]
     calls.clear()
@@ -76,7 +80,7 @@ def test_unsupported_configuration_falls_back_to_the_python_loop(monkeypatch):
     # Pre-drawn noise above MAX_NOISE_BYTES: the compiled loop declines, the Python loop runs
     # (same answer), and compiled=True says why in one line.
     monkeypatch.setattr(simulation, "MAX_NOISE_BYTES", 1000)
-    sc = load_scenario("blocks", {"duration": 5.0})
+    sc = load_scenario("blocks", {"duration": 5.0, **OFF})
     reason = compiled_loop_support(sc)
     assert reason is not None and "pref_noise" in reason
 
@@ -111,6 +115,17 @@ def test_second_order_configurations_use_the_python_loop(name, overrides, fragme
     reason = compiled_loop_support(sc)
     assert reason is not None and fragment in reason
     assert_same(Simulation(sc).run(), Simulation(sc).run(compiled=False))
+
+
+def test_safety_layer_uses_the_python_loop(monkeypatch):
+    sc = load_scenario("paper-1", {"duration": 2.0})
+    assert "safety" in compiled_loop_support(sc)
+
+    def refuse(*args):
+        raise AssertionError("the compiled loop must not run")
+
+    monkeypatch.setattr(loop, "run_steps", refuse)
+    assert Simulation(sc).run().safety
 
 
 @pytest.mark.parametrize("name", list_scenarios())

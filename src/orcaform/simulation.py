@@ -412,9 +412,6 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
     sc = scenario
     if sc.dim != 2:
         return "3-D runs are not compiled yet"
-    if sc.collision_avoidance and sc.safety:
-        return ("the safety layer (collision_avoidance.safety) is not compiled yet; "
-                "safety = false runs compiled")
     if sc.collision_avoidance and sc.avoidance_method != "orca":
         return f"collision_avoidance.method = {sc.avoidance_method!r} is not compiled yet"
     if sc.agents.max_accel is not None:
@@ -426,6 +423,9 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
         return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
                 f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
+    if sc.collision_avoidance and sc.safety:
+        return ("the safety layer (collision_avoidance.safety) is not compiled yet; "
+                "safety = false runs compiled")
     return None
 
 
