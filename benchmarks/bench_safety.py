@@ -20,8 +20,8 @@ import time
 
 import numba
 import numpy as np
-from bench_orca import CROWD, make_scene, pref_velocities
 
+from bench_orca import CROWD, make_scene, pref_velocities
 from orcaform.orca import compute_velocities
 from orcaform.safety import safe_velocities
 

@@ -122,16 +122,20 @@ class Page:
         self.context.close()
 
 
-def _run_dir(tmp_path_factory, name: str) -> Path:
+def _run_dir(tmp_path_factory, name: str, *extra: str) -> Path:
     out = tmp_path_factory.mktemp(name)
-    assert main(["run", name, "--out", str(out), "--html", "--no-figures", "--no-progress"]) == 0
+    assert main(["run", name, "--out", str(out), "--html", "--no-figures", "--no-progress",
+                 *extra]) == 0
     return out
 
 
 @pytest.fixture(scope="module", params=["paper-1", "paper-2"])
 def paper(request, tmp_path_factory, browser):
     """(run folder, metrics, trajectory, open page) of a full paper run."""
-    out = _run_dir(tmp_path_factory, request.param)
+    # The drawing checks were written against the plain ORCA runs (their closest approaches:
+    # two discs touching, nothing else within a few pixels); the safety layer changes
+    # paper-2's closest approach (a third agent 8.6 cm away), so these runs keep it off.
+    out = _run_dir(tmp_path_factory, request.param, "--no-safety")
     metrics = json.loads((out / "metrics.json").read_text())
     with np.load(out / "trajectory.npz") as z:
         traj = {k: z[k] for k in ("time", "positions", "velocities", "leader_position",
@@ -314,7 +318,10 @@ def test_toggles_change_the_drawing(paper):
 def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
     """The 250-agent circle run, squeezed to 5 MB: decimated, with the note on the page."""
     out = tmp_path_factory.mktemp("circle")
-    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress"]) == 0
+    # --no-safety: RVO2's run, whose overlaps give the collision events checked below (with
+    # the safety layer the circle has none)
+    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress",
+                 "--no-safety"]) == 0
     from orcaform.viewer import write_viewer
 
     html = write_viewer(out, out / "small.html", max_bytes=5_000_000)

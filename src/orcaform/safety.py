@@ -84,10 +84,9 @@ _REACH_ABS = 1e-9
 _GAP_MARGIN = 1e-9
 
 # Rows of the float workspace (_FROWS, n); 0, 1 are the grid's sorted positions.
-# Rows 2-12 are by sorted slot, rows 13-16 by agent id (pass 1 of _setup).
-(_VX, _VY, _QX, _QY, _RAD, _SPEED, _ACC, _EX, _EY, _RHO, _RHO_OBST,
- _ID_BASE, _ID_BASE_OBST, _ID_EX, _ID_EY) = range(2, 17)
-_FROWS = 17
+# Rows 2-12 are by sorted slot.
+(_VX, _VY, _QX, _QY, _RAD, _SPEED, _ACC, _EX, _EY, _RHO, _RHO_OBST) = range(2, 13)
+_FROWS = 13
 
 
 # --------------------------------------------------------------------------- geometry
@@ -483,7 +482,7 @@ def solve_agent(cons, n_cons, vx, vy, qx, qy, speed, accel, time_step, lines):
 @njit(**KERNEL_FLAGS)
 def safety_work_size(n):
     """Length of the int64 workspace :func:`safety_driver` needs for ``n`` agents (its float
-    workspace is ``(17, n)``)."""
+    workspace is ``(13, n)``)."""
     return grid_work_size(n) + n
 
 
@@ -494,21 +493,14 @@ def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_
     n = positions.shape[0]
     g = grid_work_size(n)
     visit = iwork[g:g + n]
-    # Pass 1 (by id): each agent's reach without the global term, its brake future, and the
-    # largest radius plus brake-future length (which bounds the reach any agent can need).
-    base = fwork[_ID_BASE]
-    base_obst = fwork[_ID_BASE_OBST]
-    id_ex = fwork[_ID_EX]
-    id_ey = fwork[_ID_EY]
+    # Pass 1 (by id, sequential): the largest reach without the global term, and the largest
+    # radius plus brake-future length (the global term: it bounds the reach any agent needs).
     big = 0.0
     base_max = 0.0
     for i in range(n):
-        b_i, bo_i, ex, ey, e_len = _reach(i, velocities, proposals, radius, max_speed,
-                                          max_accel, time_step)
-        base[i] = b_i
-        base_obst[i] = bo_i
-        id_ex[i] = ex
-        id_ey[i] = ey
+        b_i, _, _, _, e_len = _reach(velocities[i, 0], velocities[i, 1], proposals[i, 0],
+                                     proposals[i, 1], radius[i], max_speed[i], max_accel[i],
+                                     time_step)
         big = max(big, radius[i] + e_len)
         base_max = max(base_max, b_i)
     # Cells as large as the largest reach: every agent's neighbours lie in the 3 x 3 cells
@@ -519,48 +511,55 @@ def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_
     order, sx, sy, scx, scy, cell_start, params, iparams, table = build_grid_into(
         positions, h, iwork, fwork
     )
+    # Pass 2 (by sorted slot): the agent data in grid order (the reach recomputed from it:
+    # cheaper than storing it by id and gathering it).
     sv = fwork
     for s in range(n):
         visit[s] = s
         i = order[s]
-        sv[_VX, s] = velocities[i, 0]
-        sv[_VY, s] = velocities[i, 1]
-        sv[_QX, s] = proposals[i, 0]
-        sv[_QY, s] = proposals[i, 1]
-        sv[_RAD, s] = radius[i]
-        sv[_SPEED, s] = max_speed[i]
-        sv[_ACC, s] = max_accel[i]
-        sv[_EX, s] = id_ex[i]
-        sv[_EY, s] = id_ey[i]
-        sv[_RHO, s] = (base[i] + big) * (1.0 + _REACH_REL) + _REACH_ABS
-        sv[_RHO_OBST, s] = base_obst[i] * (1.0 + _REACH_REL) + _REACH_ABS
+        vx = velocities[i, 0]
+        vy = velocities[i, 1]
+        qx = proposals[i, 0]
+        qy = proposals[i, 1]
+        r = radius[i]
+        sp = max_speed[i]
+        acc = max_accel[i]
+        b_i, bo_i, ex, ey, _ = _reach(vx, vy, qx, qy, r, sp, acc, time_step)
+        sv[_VX, s] = vx
+        sv[_VY, s] = vy
+        sv[_QX, s] = qx
+        sv[_QY, s] = qy
+        sv[_RAD, s] = r
+        sv[_SPEED, s] = sp
+        sv[_ACC, s] = acc
+        sv[_EX, s] = ex
+        sv[_EY, s] = ey
+        sv[_RHO, s] = (b_i + big) * (1.0 + _REACH_REL) + _REACH_ABS
+        sv[_RHO_OBST, s] = bo_i * (1.0 + _REACH_REL) + _REACH_ABS
     return order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv
 
 
 @njit(**KERNEL_FLAGS)
-def _reach(i, velocities, proposals, radius, max_speed, max_accel, time_step):
-    """Agent ``i``'s search ranges before the global term and slack: ``(r_i + 2 ell + |B_i|,
-    r_i + ell + |B_i|, ex, ey, |B_i|)``.
+def _reach(vx, vy, qx, qy, radius, max_speed, max_accel, time_step):
+    """An agent's search ranges before the global term and slack: ``(r + 2 ell + |B|,
+    r + ell + |B|, ex, ey, |B|)`` (``e`` the brake-future end, relative).
 
-    ``ell`` bounds the length of any future ``F_i(v)`` the filter can return; a neighbour
-    whose brake future is farther than ``r_i + r_j + 2 ell`` from ``B_i`` cannot constrain it
+    ``ell`` bounds the length of any future ``F(v)`` the filter can return; a neighbour whose
+    brake future is farther than ``r_i + r_j + 2 ell`` from ``B`` cannot constrain the agent
     (docs/safety.md, "reach").
     """
-    vx = velocities[i, 0]
-    vy = velocities[i, 1]
-    a = max_accel[i]
-    bx, by, ex, ey = brake_future(vx, vy, a, time_step)
-    q = math.sqrt(proposals[i, 0] ** 2 + proposals[i, 1] ** 2)
-    s = max_speed[i]
-    if a < np.inf:
-        s = min(s, math.sqrt(vx * vx + vy * vy) + a * time_step)
-        s = max(s, math.sqrt(bx * bx + by * by))
-    s = max(s, q) * (1.0 + _LIMIT_TOL)
-    ell = s * time_step
-    if a < np.inf:
-        ell = s * (time_step + s / (2.0 * a))
+    q_sq = qx * qx + qy * qy
+    if not max_accel < np.inf:
+        # first order: B is a point, |v| <= max(max_speed, |proposal|)
+        s = max_speed if q_sq <= max_speed * max_speed else math.sqrt(q_sq)
+        ell = s * (1.0 + _LIMIT_TOL) * time_step
+        return radius + 2.0 * ell, radius + ell, 0.0, 0.0, 0.0
+    bx, by, ex, ey = brake_future(vx, vy, max_accel, time_step)
+    s = min(max_speed, math.sqrt(vx * vx + vy * vy) + max_accel * time_step)
+    s = max(s, math.sqrt(bx * bx + by * by), math.sqrt(q_sq)) * (1.0 + _LIMIT_TOL)
+    ell = s * (time_step + s / (2.0 * max_accel))
     e_len = math.sqrt(ex * ex + ey * ey)
-    return radius[i] + 2.0 * ell + e_len, radius[i] + ell + e_len, ex, ey, e_len
+    return radius + 2.0 * ell + e_len, radius + ell + e_len, ex, ey, e_len
 
 
 @njit(**KERNEL_FLAGS)
@@ -745,7 +744,7 @@ def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel
     changed : (n,) bool
         Output: True where the filter altered the proposal.
     iwork : (>= safety_work_size(n),) int64
-    fwork : (17, n) float64
+    fwork : (13, n) float64
         Scratch, overwritten.
     """
     n = positions.shape[0]
