@@ -23,8 +23,10 @@ def _run(name, **over):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-1-avo"])
 def test_paper_runs_with_avo_respect_max_accel_and_re_form(name):
+    # AVO alone (the safety layer, on by default since, changes these runs: docs/safety.md)
     res = _run(name, **{"agents.max_accel": 3.0, "collision_avoidance.method": "avo",
-                        "collision_avoidance.enabled": True})
+                        "collision_avoidance.enabled": True,
+                        "collision_avoidance.safety": False})
     # AVO's disc is max_accel * accel_interval = max_accel * dt; v + dv rounds by ~1e-15.
     assert _accel(res).max() <= 3.0 * (1 + 1e-12)
     m = res.metrics()
@@ -46,7 +48,7 @@ def test_avo_circle_with_avo_alone_overlaps_like_avo2():
     """AVO2's Circle example with AVO exactly and nothing else: the agents overlap deeply at
     the centre, as in AVO2's own run (README: down to 0.0069 of the sum of the radii), while
     every step's velocity change stays within max_accel * dt (the relaxation model)."""
-    sc = load_scenario("avo-circle")
+    sc = load_scenario("avo-circle", {"collision_avoidance.safety": False})
     res = Simulation(sc).run()
     assert _accel(res).max() <= 2.0 * (1 + 1e-12)
     mins, _, counts = pair_clearance(res.positions, res.radius)
