@@ -275,7 +275,7 @@ def _param_array(
         j = int(np.flatnonzero(bad)[0])
         what = ">= 0" if allow_zero else "> 0"
         where = "" if np.ndim(value) == 0 else f" (agent {j})"
-        raise InputError(f"{name} must be finite and {what}, got {arr[j]!r}{where}")
+        raise InputError(f"{name} must be finite and {what}, got {arr[j].item()!r}{where}")
     if scalar:
         return _broadcast(arr, n)
     return np.ascontiguousarray(arr)
@@ -297,11 +297,11 @@ def _count_array(value: Any, name: str, n: int) -> np.ndarray:
         bad = ~np.isfinite(arr) | (arr != np.round(arr))
         if np.any(bad):
             j = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{name} must hold integers, got {arr[j]!r}")
+            raise InputError(f"{name} must hold integers, got {arr[j].item()!r}")
     bad = arr < 0
     if np.any(bad):
         j = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{name} must be >= 0, got {arr[j]!r}")
+        raise InputError(f"{name} must be >= 0, got {arr[j].item()!r}")
     arr = np.ascontiguousarray(np.minimum(arr, np.iinfo(np.int64).max // 4).astype(np.int64))
     return _broadcast(arr, n) if scalar else arr
 
@@ -335,7 +335,7 @@ def _scalar(value: Any, name: str) -> float:
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a real number > 0, got {value!r}") from None
     if not (math.isfinite(x) and x > 0.0):
-        raise InputError(f"{name} must be finite and > 0, got {value!r}")
+        raise InputError(f"{name} must be finite and > 0, got {x!r}")
     return x
 
 

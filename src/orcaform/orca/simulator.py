@@ -60,10 +60,13 @@ class Simulator:
     10.0
     """
 
+    #: Dimension of positions and velocities (:class:`orcaform.orca3d.Simulator3D`: 3).
+    _DIM = 2
+
     def __init__(self, time_step: float, **agent_defaults: Any):
         self.time_step = _scalar(time_step, "time_step")
         self._defaults: dict[str, Any] = dict(AGENT_DEFAULTS)
-        self._defaults["velocity"] = (0.0, 0.0)
+        self._defaults["velocity"] = (0.0,) * self._DIM
         self._defaults.update(self._check_keys(agent_defaults, "agent_defaults"))
         self._n = 0
         self._cap = 0
@@ -87,7 +90,7 @@ class Simulator:
     def _grow(self, cap: int) -> None:
         new: dict[str, np.ndarray] = {}
         for key in ("positions", "velocities", "pref_velocities"):
-            arr = np.zeros((cap, 2))
+            arr = np.zeros((cap, self._DIM))
             if key in self._arrays:
                 arr[: self._n] = self._arrays[key][: self._n]
             new[key] = arr
@@ -105,9 +108,10 @@ class Simulator:
         ...), the row of the state arrays."""
         self._check_keys(overrides, "add_agent")
         values = {**self._defaults, **overrides}
-        pos = _vector(position, "position")
-        vel = _vector(values["velocity"], "velocity")
-        pref = _vector(values.get("pref_velocity", (0.0, 0.0)), "pref_velocity")
+        pos = _vector(position, "position", self._DIM)
+        vel = _vector(values["velocity"], "velocity", self._DIM)
+        pref = _vector(values.get("pref_velocity", (0.0,) * self._DIM), "pref_velocity",
+                       self._DIM)
         params = {}
         for key in AGENT_DEFAULTS:
             value = values[key]
@@ -144,14 +148,15 @@ class Simulator:
     # ------------------------------------------------------------------ per-step input
     def set_pref_velocity(self, i: int, velocity: ArrayLike) -> None:
         """Set agent ``i``'s preferred velocity (m/s, (2,))."""
-        self._arrays["pref_velocities"][self._index(i)] = _vector(velocity, "velocity")
+        self._arrays["pref_velocities"][self._index(i)] = _vector(velocity, "velocity",
+                                                                  self._DIM)
 
     def set_pref_velocities(self, velocities: ArrayLike) -> None:
         """Set every agent's preferred velocity at once, ``(n, 2)``."""
         arr = np.asarray(velocities, dtype=np.float64)
-        if arr.shape != (self._n, 2):
+        if arr.shape != (self._n, self._DIM):
             raise InputError(
-                f"velocities must have shape ({self._n}, 2), got shape {arr.shape}"
+                f"velocities must have shape ({self._n}, {self._DIM}), got shape {arr.shape}"
             )
         if not np.all(np.isfinite(arr)):
             raise InputError("velocities must be finite")
@@ -159,11 +164,11 @@ class Simulator:
 
     def set_position(self, i: int, position: ArrayLike) -> None:
         """Move agent ``i`` to ``position`` (m)."""
-        self._arrays["positions"][self._index(i)] = _vector(position, "position")
+        self._arrays["positions"][self._index(i)] = _vector(position, "position", self._DIM)
 
     def set_velocity(self, i: int, velocity: ArrayLike) -> None:
         """Set agent ``i``'s current velocity (m/s)."""
-        self._arrays["velocities"][self._index(i)] = _vector(velocity, "velocity")
+        self._arrays["velocities"][self._index(i)] = _vector(velocity, "velocity", self._DIM)
 
     def _index(self, i: int) -> int:
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < self._n:
@@ -227,13 +232,14 @@ class Simulator:
         return self._obstacles
 
 
-def _vector(value: Any, name: str) -> np.ndarray:
+def _vector(value: Any, name: str, dim: int = 2) -> np.ndarray:
+    what = "pair (x, y)" if dim == 2 else "triple (x, y, z)"
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"{name} must be a pair of real numbers, got {value!r}") from None
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise InputError(f"{name} must be a finite pair (x, y), got {value!r}")
+        raise InputError(f"{name} must be a finite {what} of real numbers, got {value!r}") from None
+    if arr.shape != (dim,) or not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} must be a finite {what}, got {value!r}")
     return arr
 
 

@@ -8,5 +8,6 @@ from __future__ import annotations
 
 from .api import VelocitySolver3D, compute_velocities
 from .obstacles import Obstacles3D
+from .simulator import Simulator3D
 
-__all__ = ["Obstacles3D", "VelocitySolver3D", "compute_velocities"]
+__all__ = ["Obstacles3D", "Simulator3D", "VelocitySolver3D", "compute_velocities"]
