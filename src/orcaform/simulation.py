@@ -33,11 +33,15 @@ import numpy as np
 from .errors import InputError
 from .io import atomic_save_npz
 from .scenario import Scenario, load_scenario
+from .second_order import circle_goal_velocities, saturate
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
-__all__ = ["Simulation", "SimulationResult", "clamp_speed", "goal_velocities", "run_scenario"]
+__all__ = [
+    "Simulation", "SimulationResult", "clamp_speed", "compiled_loop_support", "goal_velocities",
+    "run_scenario",
+]
 
 
 # --------------------------------------------------------------------------- small pieces
@@ -135,6 +139,11 @@ class SimulationResult:
         Whether ORCA was on.
     change_times : ndarray, shape (c,)
         Times (s) at which the formation changed.
+    saturated : ndarray, shape (n_steps,), int64, or None
+        With ``agents.max_accel``: how many agents' formation input ``u`` was clipped to
+        ``max_accel`` in each step (None without a limit).
+    avoidance_method : str
+        ``"orca"``, ``"avo"`` or ``"none"``.
     """
 
     scenario: Scenario
@@ -150,6 +159,8 @@ class SimulationResult:
     collision_avoidance: bool
     change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wall_time: float = 0.0
+    saturated: np.ndarray | None = None
+    avoidance_method: str = "orca"
 
     @property
     def n_agents(self) -> int:
@@ -227,7 +238,8 @@ class SimulationResult:
         return compute_metrics(self)
 
     def plot(self, kind: str = "trajectories", **kw: Any) -> Any:
-        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4) or ``"errors"`` (Fig. 5).
+        """Draw the run; ``kind`` is ``"trajectories"`` (Fig. 3/4), ``"errors"`` (Fig. 5) or
+        ``"acceleration"`` (``|dV|/dt`` against ``max_accel``).
 
         Returns the matplotlib ``Figure``; ``kw`` goes to the :mod:`orcaform.viz` function.
         """
@@ -237,19 +249,27 @@ class SimulationResult:
             return viz.plot_trajectories(self, **kw)
         if kind == "errors":
             return viz.plot_errors(self, **kw)
-        raise InputError(f"kind = {kind!r}: expected 'trajectories' or 'errors'")
+        if kind == "acceleration":
+            return viz.plot_acceleration(self, **kw)
+        raise InputError(
+            f"kind = {kind!r}: expected 'trajectories', 'errors' or 'acceleration'")
 
 
 # --------------------------------------------------------------------------- simulation
 
 
 def _orca_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
-    """A function ``(P, V, v_pref) -> v_new`` running ORCA with the scenario's parameters."""
+    """A function ``(P, V, v_pref) -> v_new`` running the scenario's avoidance method (ORCA,
+    or AVO followed by its velocity relaxation) with the scenario's parameters."""
     if scenario.dim == 3:
         return _orca3d_stepper(scenario)
     from .orca import api
 
     a = scenario.agents
+    if scenario.avoidance_method == "avo":
+        from .second_order import avo_stepper
+
+        return avo_stepper(scenario)
     # Parameters are validated once here; each step only checks the state arrays.
     return api.VelocitySolver(
         np.asarray(a.positions).shape[0],
@@ -325,6 +345,43 @@ def _check_memory(sc: Scenario) -> None:
         )
 
 
+#: Above this many bytes of pre-drawn preferred-velocity noise the compiled loop is not used.
+MAX_NOISE_BYTES = 256 * 2**20
+
+# Placeholders of the right types for the pieces a run does not use (one compiled
+# specialisation serves every configuration).
+_NO_CONTROLLER = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0),
+                  np.zeros(0), 0.0, 0.0)
+
+
+def _no_solver_args() -> tuple:
+    from .orca import api
+
+    return api.VelocitySolver(0, time_step=1.0, radius=1.0, max_speed=1.0, neighbor_dist=1.0,
+                              max_neighbors=1, time_horizon=1.0,
+                              time_horizon_obst=1.0).kernel_args()
+
+
+def compiled_loop_support(scenario: Scenario) -> str | None:
+    """Why the compiled loop (:mod:`orcaform.loop`) cannot run ``scenario``, or None if it can.
+
+    Supported: formation and goal scenarios, with or without ORCA and obstacles, with or
+    without ``pref_noise``.  Not supported (the Python loop runs instead):
+
+    * 3-D runs (``Scenario.dim == 3``: their avoidance is :mod:`orcaform.orca3d`, not yet
+      composed into the compiled loop);
+    * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
+      exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
+    """
+    sc = scenario
+    if sc.dim != 2:
+        return "3-D runs are not compiled yet"
+    if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
+        return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
+                f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
+    return None
+
+
 class Simulation:
     """Run a scenario with the hybrid method.
 
@@ -347,18 +404,26 @@ class Simulation:
         if not isinstance(scenario, Scenario):
             scenario = load_scenario(scenario)
         if collision_avoidance is not None and collision_avoidance != scenario.collision_avoidance:
+            from .scenario import avoidance_overrides
+
             scenario = scenario.with_overrides(
-                {"collision_avoidance.enabled": bool(collision_avoidance)}
+                avoidance_overrides(scenario, bool(collision_avoidance))
             )
         self.scenario = scenario
 
-    def run(self, progress: bool = False) -> SimulationResult:
+    def run(self, progress: bool = False, *, compiled: bool | None = None) -> SimulationResult:
         """Simulate ``scenario.n_steps`` steps and return the recorded arrays.
 
         Parameters
         ----------
         progress : bool
             Show a tqdm progress bar on stderr (only when stderr is a terminal).
+        compiled : bool, optional
+            ``None`` (default): run the whole loop in numba (:mod:`orcaform.loop`) when the
+            configuration is supported (:func:`compiled_loop_support`), else the Python loop.
+            ``False``: always the Python loop (the reference the compiled one is tested
+            against).  ``True``: the compiled loop, or an :class:`InputError` saying why it
+            cannot run this scenario.  Both loops give bit-identical results.
 
         Returns
         -------
@@ -378,8 +443,10 @@ class Simulation:
 
         if sc.is_formation:
             from .formation import ConsensusController
+            from .second_order import offset_plan
 
             controller = ConsensusController(sc.topology(), sc.k1, sc.k2)
+            plan = offset_plan(sc)
             lp_all, lv_all, la_all = (
                 np.asarray(x, dtype=np.float64)
                 for x in sc.leader_trajectory().state(times_all)
@@ -399,13 +466,25 @@ class Simulation:
             pref_speed = a.pref_speed if a.pref_speed is not None else a.max_speed
             change_times = np.zeros(0)
 
+        max_accel = a.max_accel
+        saturated = np.zeros(n_steps + 1, dtype=np.int64) if max_accel is not None else None
+
         def preferred(k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
             if sc.is_formation:
-                h = phase_offsets[phase_of_step[k]]
-                u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
-                vp = v + np.asarray(u, dtype=np.float64) * dt
+                h, hd, hdd = plan.at(phase_of_step[k], times_all[k])
+                if hd is None:
+                    u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
+                else:
+                    # Feed-forward of the blend: e_V = V - V_L - Hdot, u += Hddot.
+                    u = controller.acceleration(p, v - hd, h, lp_all[k], lv_all[k],
+                                                la_all[k]) + hdd
+                u = np.asarray(u, dtype=np.float64)
+                if max_accel is not None:
+                    saturated[k] = saturate(u, max_accel, u)
+                vp = v + u * dt
             else:
-                vp = goal_velocities(p, a.goals, pref_speed, dt)
+                vp = (goal_velocities(p, a.goals, pref_speed, dt) if a.goal_rule == "arrive"
+                      else circle_goal_velocities(p, a.goals, pref_speed))
             if a.pref_noise > 0.0 and d == 2:
                 # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
                 draw = rng.random((n, 2))
@@ -432,26 +511,75 @@ class Simulation:
         vel = np.empty((T, n, d))
         pref = np.empty((T, n, d))
 
-        p = a.positions.copy()
-        v = a.velocities.copy()
-        row = 0
+        reason = compiled_loop_support(sc)
+        if compiled and reason is not None:
+            raise InputError(f"compiled = True: the compiled loop cannot run this scenario "
+                             f"({reason})")
         bar = _progress_bar(n_steps, sc.name) if progress else None
-        for k in range(n_steps):
-            vp = preferred(k, p, v)
-            if k == rec[row]:
-                pos[row], vel[row], pref[row] = p, v, vp
-                row += 1
-            v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
-            v = v_new
-            p = p + v_new * dt
-            if bar is not None and (k + 1) % 100 == 0:
-                bar.update(100)
-        pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
-        if bar is not None:
-            bar.update(n_steps - bar.n)
-            bar.close()
+        if compiled is not False and reason is None:
+            from . import loop
+
+            if sc.is_formation:
+                ctl_args = controller.kernel_args()
+                offsets_all = np.ascontiguousarray(np.stack(phase_offsets), dtype=np.float64)
+                goals = np.zeros((n, 2))
+                speed_goal = np.zeros(n)
+                la = la_all
+            else:
+                ctl_args = _NO_CONTROLLER
+                offsets_all = np.zeros((1, n, 2))
+                goals = np.ascontiguousarray(a.goals, dtype=np.float64)
+                speed_goal = np.ascontiguousarray(pref_speed, dtype=np.float64)
+                la = lp_all
+            if a.pref_noise > 0.0:
+                # The draws of the Python loop, all at once: one (n, 2) block per call of
+                # preferred(), n_steps + 1 calls, from the same Generator stream.
+                draw = rng.random((n_steps + 1, n, 2))
+                ang = 2.0 * np.pi * draw[..., 0]
+                mag = a.pref_noise * draw[..., 1]
+                noise = mag[..., None] * np.stack((np.cos(ang), np.sin(ang)), axis=-1)
+            else:
+                noise = np.zeros((0, n, 2))
+            solver_args = orca.kernel_args() if orca is not None else _no_solver_args()
+            p = np.ascontiguousarray(a.positions, dtype=np.float64).copy()
+            v = np.ascontiguousarray(a.velocities, dtype=np.float64).copy()
+            row = 0
+            block = n_steps if bar is None else max(1, min(n_steps, 1000))
+            for k0 in range(0, max(n_steps, 1), max(block, 1)):
+                k1 = min(n_steps, k0 + block)
+                row = loop.run_steps(
+                    k0, k1, n_steps, row, sc.is_formation, ctl_args, offsets_all,
+                    phase_of_step, lp_all, lv_all, la, goals, speed_goal, noise,
+                    np.ascontiguousarray(a.max_speed, dtype=np.float64), float(dt),
+                    orca is not None, solver_args, rec, p, v, pos, vel, pref,
+                )
+                if bar is not None:
+                    bar.update(k1 - k0)
+            if bar is not None:
+                bar.close()
+        else:
+            p = a.positions.copy()
+            v = a.velocities.copy()
+            row = 0
+            for k in range(n_steps):
+                vp = preferred(k, p, v)
+                if k == rec[row]:
+                    pos[row], vel[row], pref[row] = p, v, vp
+                    row += 1
+                v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
+                v = v_new
+                p = p + v_new * dt
+                if bar is not None and (k + 1) % 100 == 0:
+                    bar.update(100)
+            pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
+            if bar is not None:
+                bar.update(n_steps - bar.n)
+                bar.close()
 
         offsets = np.stack(phase_offsets)[phase_of_step[rec]]
+        if sc.is_formation:
+            for r, k in enumerate(rec):
+                offsets[r] = plan.at(phase_of_step[k], times_all[k])[0]
         return SimulationResult(
             scenario=sc,
             time=times_all[rec],
@@ -466,6 +594,8 @@ class Simulation:
             collision_avoidance=sc.collision_avoidance,
             change_times=change_times,
             wall_time=_time.perf_counter() - t_start,
+            saturated=saturated[:n_steps] if saturated is not None else None,
+            avoidance_method=sc.avoidance_method,
         )
 
 
