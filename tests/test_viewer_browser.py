@@ -37,6 +37,7 @@ LAUNCH_ARGS = [
 ]
 VIEWPORT = {"width": 1400, "height": 900}
 OBSTACLE_RGB = [0xB0, 0xBE, 0xC5]  # viewer.js fills obstacles with #b0bec5
+OVERLAP_RGB = [0xD5, 0x00, 0x00]  # and rims overlapping agents with #d50000
 
 
 def chromium_path() -> str:
@@ -311,6 +312,40 @@ def test_toggles_change_the_drawing(paper):
 # --------------------------------------------------------------------------- other layouts
 
 
+def test_directed_graph_edges_get_arrowheads(tmp_path, browser):
+    pages = {}
+    for directed in (False, True):
+        out = tmp_path / f"d{directed}"
+        assert main(["run", "paper-1", "--duration", "5", "--set",
+                     f"graph.directed={str(directed).lower()}", "--out", str(out), "--html",
+                     "--no-figures", "--no-progress"]) == 0  # fmt: skip
+        page = Page(browser, out / "viewer.html")
+        for name in ("slots", "trails", "ids", "grid", "leader"):
+            page.page.uncheck(f"#show-{name}")
+        page.set_slider("2")
+        pages[directed] = page
+    try:
+        for directed, page in pages.items():
+            # edge [1, 2]: "1 sends to 2" when directed; the arrowhead sits at 55 % of the way,
+            # tip forward (11 px long, 10 px wide at the back): 2 px beside the 1 px line,
+            # 3 px behind the 0.55 point, a pixel is inside the arrowhead (half-width 4.1 px
+            # there, the pixel reaches 2.5 px at most) and on white paper otherwise
+            P = page.js("() => window.orcaformViewer.agentOnScreen(1)")
+            Q = page.js("() => window.orcaformViewer.agentOnScreen(2)")
+            p, q = np.array([P["x"], P["y"]]), np.array([Q["x"], Q["y"]])
+            u = (q - p) / np.hypot(*(q - p))
+            img = page.screenshot()
+            for side in (1, -1):
+                c = p + 0.55 * (q - p) - 3 * u + side * 2.0 * np.array([-u[1], u[0]])
+                x, y = np.rint(c).astype(int)
+                px = img[y, x].sum()
+                assert (px < 450) if directed else (px > 650), (directed, px)
+            assert page.errors == []
+    finally:
+        for page in pages.values():
+            page.close()
+
+
 def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
     """The 250-agent circle run, squeezed to 5 MB: decimated, with the note on the page."""
     out = tmp_path_factory.mktemp("circle")
@@ -327,6 +362,17 @@ def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
         page.page.click("#events button.closest")
         assert page.js("() => window.orcaformViewer.time()") == pytest.approx(
             m["min_clearance_time"], abs=1e-9)  # fmt: skip
+        # at the closest approach (an overlap of 0.56 m) both discs get the red rim on top
+        a, b = m["min_clearance_pair"]
+        page.js(f"() => window.orcaformViewer.focus([{a}, {b}], 0.35)")
+        img = page.screenshot()
+        for i, j in ((a, b), (b, a)):
+            P = page.js(f"() => window.orcaformViewer.agentOnScreen({i})")
+            Q = page.js(f"() => window.orcaformViewer.agentOnScreen({j})")
+            u = np.array([Q["x"] - P["x"], Q["y"] - P["y"]])
+            perp = np.array([-u[1], u[0]]) / np.hypot(*u)
+            x, y = np.rint(np.array([P["x"], P["y"]]) + P["r"] * perp).astype(int)
+            assert np.abs(img[y, x] - OVERLAP_RGB).max() <= 40  # anti-aliased 2.5 px rim
         # collisions and deadlock episodes are listed; a click jumps to the exact start
         for kind, starts in (
             ("collision", None),

@@ -74,6 +74,20 @@
     }
     this.lo = lo; this.hi = hi;
   }
+  // agents (0-based) whose disc overlaps another's at row k (only rows with a collision)
+  Run.prototype.overlapping = function (k) {
+    if (!(this.clearance[k] < 0)) return [];
+    const out = new Set(), n = this.n, d = this.dim;
+    for (let i = 0; i < n; i++) {
+      for (let j = i + 1; j < n; j++) {
+        let s2 = 0;
+        for (let a = 0; a < d; a++) { const q = this.pos(k, i, a) - this.pos(k, j, a); s2 += q * q; }
+        const rr = this.radius[i] + this.radius[j];
+        if (s2 < rr * rr) { out.add(i); out.add(j); }
+      }
+    }
+    return [...out];
+  };
   Run.prototype.t = function (k) { return this.time[k]; };
   Run.prototype.pos = function (k, i, a) { return this.P[(k * this.n + i) * this.dim + a]; };
   Run.prototype.leader = function (k, a) { return this.L[k * this.dim + a]; };
@@ -146,7 +160,7 @@
     this.installMouse();
   }
   View.prototype.resize = function () {
-    const dpr = window.devicePixelRatio || 1, r = this.canvas.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1, r = contentBox(this.canvas);
     this.w = Math.max(1, r.width); this.h = Math.max(1, r.height);
     this.canvas.width = Math.round(this.w * dpr); this.canvas.height = Math.round(this.h * dpr);
     this.ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
@@ -198,7 +212,7 @@
     cv.addEventListener("mouseleave", () => this.state.hover(null, null));
     cv.addEventListener("wheel", (e) => {
       e.preventDefault();
-      const r = cv.getBoundingClientRect(), px = e.clientX - r.left, py = e.clientY - r.top;
+      const r = contentBox(cv), px = e.clientX - r.left, py = e.clientY - r.top;
       const [wx, wy] = this.toWorld(px, py);
       this.scale *= Math.exp(-e.deltaY * 0.0015);
       this.scale = Math.min(Math.max(this.scale, 1e-3), 1e6);
@@ -221,6 +235,22 @@
     return best;
   };
 
+  // the drawing area of a canvas: its content box (inside the CSS border), viewport px
+  function contentBox(cv) {
+    const r = cv.getBoundingClientRect();
+    return { left: r.left + cv.clientLeft, top: r.top + cv.clientTop, width: cv.clientWidth, height: cv.clientHeight };
+  }
+  const OVERLAP_RED = "#d50000";
+  function arrowHead(ctx, [x1, y1], [x2, y2]) {
+    const dx = x2 - x1, dy = y2 - y1, len = Math.hypot(dx, dy);
+    if (len < 12) return;
+    const ux = dx / len, uy = dy / len, mx = x1 + 0.55 * dx, my = y1 + 0.55 * dy;
+    ctx.beginPath();
+    ctx.moveTo(mx + 6 * ux, my + 6 * uy);
+    ctx.lineTo(mx - 5 * ux - 5 * uy, my - 5 * uy + 5 * ux);
+    ctx.lineTo(mx - 5 * ux + 5 * uy, my - 5 * uy - 5 * ux);
+    ctx.closePath(); ctx.fill();
+  }
   function niceStep(x) {
     const p = Math.pow(10, Math.floor(Math.log10(x))), m = x / p;
     return (m < 1.5 ? 1 : m < 3.5 ? 2 : m < 7.5 ? 5 : 10) * p;
@@ -291,12 +321,23 @@
         ctx.moveTo(x1, y1); ctx.lineTo(x2, y2);
       }
       ctx.stroke();
+      // directed graphs: edge [j, i] means "j sends to i"; an arrowhead half-way shows it
+      ctx.fillStyle = "rgba(69, 90, 100, 0.9)";
+      if (run.geometry.directed) {
+        for (const [i, j] of run.geometry.edges) {
+          arrowHead(ctx, this.toScreen(run.pos(k, i, a), run.pos(k, i, b)),
+            this.toScreen(run.pos(k, j, a), run.pos(k, j, b)));
+        }
+      }
       ctx.setLineDash([4, 4]); ctx.beginPath();
       for (const i of run.geometry.leader_links) {
         const [x1, y1] = this.toScreen(run.pos(k, i, a), run.pos(k, i, b));
         ctx.moveTo(L[0], L[1]); ctx.lineTo(x1, y1);
       }
       ctx.stroke(); ctx.setLineDash([]);
+      for (const i of run.geometry.leader_links) {  // the leader only sends
+        arrowHead(ctx, L, this.toScreen(run.pos(k, i, a), run.pos(k, i, b)));
+      }
     }
     // formation slots (goals): dashed circles of the agent's size, a thin line to the agent
     if (show.slots) {
@@ -328,6 +369,12 @@
       ctx.beginPath(); ctx.arc(x, y, Math.max(r, 0.75), 0, 2 * Math.PI);
       ctx.fillStyle = rgb(st.colors[i]); ctx.fill();
       if (r > 3) { ctx.strokeStyle = rgb(darker(st.colors[i])); ctx.lineWidth = 1; ctx.stroke(); }
+    }
+    // agents that overlap another one at this row (a collision): a red rim on top
+    ctx.strokeStyle = OVERLAP_RED; ctx.lineWidth = 2.5;
+    for (const i of run.overlapping(k)) {
+      const [x, y] = this.toScreen(run.pos(k, i, a), run.pos(k, i, b));
+      ctx.beginPath(); ctx.arc(x, y, Math.max(run.radius[i] * this.scale, 1.5), 0, 2 * Math.PI); ctx.stroke();
     }
     // ids beside the discs (not on them: the centre pixel keeps the agent's colour)
     if (show.ids && (run.n <= 40 || this.scale * run.radius[0] >= 6)) {
@@ -387,16 +434,16 @@
     this.canvas = canvas; this.run = run; this.state = state;
     this.ctx = canvas.getContext("2d");
     canvas.addEventListener("click", (e) => {
-      const r = canvas.getBoundingClientRect(), t = this.timeAt(e.clientX - r.left);
+      const r = contentBox(canvas), t = this.timeAt(e.clientX - r.left);
       state.setTime(t);
     });
     canvas.addEventListener("mousemove", (e) => {
-      const r = canvas.getBoundingClientRect();
+      const r = contentBox(canvas);
       canvas.title = `click to jump to t = ${run.formatTime(this.timeAt(e.clientX - r.left))} s`;
     });
   }
   Chart.prototype.resize = function () {
-    const dpr = window.devicePixelRatio || 1, r = this.canvas.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1, r = contentBox(this.canvas);
     this.w = Math.max(1, r.width); this.h = Math.max(1, r.height);
     this.canvas.width = Math.round(this.w * dpr); this.canvas.height = Math.round(this.h * dpr);
     this.ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
@@ -612,7 +659,7 @@
   const tip = $("tooltip");
   state.hover = function (view, e) {
     if (!view) { tip.hidden = true; return; }
-    const r = view.canvas.getBoundingClientRect();
+    const r = contentBox(view.canvas);
     const i = view.agentAt(state.row, e.clientX - r.left, e.clientY - r.top);
     if (i < 0) { tip.hidden = true; return; }
     const k = state.row;
@@ -745,12 +792,12 @@
     fit: () => { for (const v of views) v.fit(); drawNow(); },
     position: (id) => Array.from({ length: run.dim }, (_, a) => run.pos(state.row, id - 1, a)),
     worldOnScreen: (point, viewIndex) => {
-      const v = views[viewIndex || 0], r = v.canvas.getBoundingClientRect();
+      const v = views[viewIndex || 0], r = contentBox(v.canvas);
       const [x, y] = v.toScreen(point[v.axes[0]], point[v.axes[1]]);
       return { x: r.left + x, y: r.top + y };
     },
     agentOnScreen: (id, viewIndex) => {
-      const v = views[viewIndex || 0], i = id - 1, r = v.canvas.getBoundingClientRect();
+      const v = views[viewIndex || 0], i = id - 1, r = contentBox(v.canvas);
       const [x, y] = v.toScreen(run.pos(state.row, i, v.axes[0]), run.pos(state.row, i, v.axes[1]));
       return { x: r.left + x, y: r.top + y, r: run.radius[i] * v.scale, scale: v.scale, color: state.colors[i].slice() };
     },
