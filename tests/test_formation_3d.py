@@ -455,3 +455,53 @@ offsets = {h.tolist()}
     err = capsys.readouterr().err
     assert "leader.velocity = [0.2, 0.0]: expected a point [x, y, z]" in err
     assert len(err.strip().splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- sweeps
+def _write_cube_file(tmp_path, duration=4.0):
+    import json as _json
+
+    raw = _cube_raw()
+    raw["duration"] = duration
+    lines = [f"dt = {raw['dt']}", f"duration = {duration}"]
+    for table in ("agents", "control", "graph", "leader", "collision_avoidance"):
+        lines.append(f"[{table}]")
+        lines += [f"{k} = {_json.dumps(v)}" for k, v in raw[table].items()]  # JSON is TOML here
+    lines.append("[formation]")
+    lines.append(f"offsets = {raw['formation']['offsets']}")
+    f = tmp_path / "cube.toml"
+    f.write_text("\n".join(lines) + "\n")
+    return f
+
+
+def test_sweep_draws_3d_positions_and_runs(tmp_path):
+    from orcaform.sweep import PositionSampler, load_sweep, plan_sweep, run_sweep
+
+    base = _write_cube_file(tmp_path)
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(f'base = "{base}"\nruns = 3\n[initial]\n'
+                     'positions = {box = [[-15, -15, -15], [15, 15, 15]], min_spacing = 2.0}\n')
+    spec = load_sweep(sweep)
+    cases = plan_sweep(spec)
+    for case in cases:
+        pos = np.array(case.overrides["agents.positions"])
+        assert pos.shape == (8, 3) and np.all(np.abs(pos) <= 15)
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + 1e9 * np.eye(8)
+        assert d.min() >= 2.0
+    df = run_sweep(spec, tmp_path / "out", workers=0, plots=False).table
+    assert len(df) == 3 and df["error"].isna().all() and (df["n_agents"] == 8).all()
+    # a 2-D region against a 3-D base, and a 3-D ball sampled uniformly inside it
+    sweep.write_text(f'base = "{base}"\nruns = 2\n[initial]\n'
+                     'positions = {disc = {center = [0, 0], radius = 20}}\n')
+    with pytest.raises(ScenarioError, match="initial.positions.disc: a 2-D region, but the "
+                       "base scenario .* is 3-D"):
+        load_sweep(sweep)
+    ball = PositionSampler.from_toml({"ball": {"center": [1, 2, 3], "radius": 4.0}})
+    pts = ball.sample(4000, np.random.default_rng(0))
+    r = np.linalg.norm(pts - [1, 2, 3], axis=1)
+    assert r.max() <= 4.0
+    # uniform in volume: the fraction within half the radius is 1/8 (4000 draws: +-0.02 is
+    # more than 3 standard deviations, sqrt(0.125 * 0.875 / 4000) = 0.0052)
+    assert abs(np.mean(r < 2.0) - 0.125) < 0.02
+    jitter = PositionSampler.from_toml({"jitter": 0.1})
+    assert jitter.sample(8, np.random.default_rng(0), 2 * cube(10.0)).shape == (8, 3)

@@ -72,7 +72,7 @@ WarmUp = Callable[[], Any]
 
 _TOP_KEYS = {"name", "description", "base", "runs", "paired", "grid", "random", "initial", "fixed"}
 _INITIAL_KEYS = {"positions"}
-_POSITION_KEYS = {"box", "disc", "jitter", "min_spacing", "count", "max_tries"}
+_POSITION_KEYS = {"box", "disc", "ball", "jitter", "min_spacing", "count", "max_tries"}
 _DIST_KINDS = ("uniform", "normal", "loguniform", "integers", "choice")
 #: Columns every results table has besides the parameter and metric columns.
 _TAIL_COLUMNS = ("wall_time", "error", "grid_index", "run_id")
@@ -179,9 +179,13 @@ class Distribution:
 class PositionSampler:
     """Random initial positions for ``[initial] positions``.
 
-    Exactly one region: ``box = [[xmin, ymin], [xmax, ymax]]`` (uniform in the rectangle),
-    ``disc = {center = [x, y], radius = r}`` (uniform in the disc) or ``jitter = sigma``
-    (the base scenario's positions plus N(0, sigma^2) noise per coordinate, in metres).
+    Exactly one region: ``box = [[xmin, ymin], [xmax, ymax]]`` (uniform in the rectangle;
+    ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``: uniform in the 3-D box), ``disc = {center =
+    [x, y], radius = r}`` (uniform in the disc), ``ball = {center = [x, y, z], radius = r}``
+    (uniform in the 3-D ball) or ``jitter = sigma`` (the base scenario's positions plus
+    N(0, sigma^2) noise per coordinate, in metres, in the base scenario's dimension).  The
+    region's dimension must be the base scenario's (2 for ``[x, y]`` positions, 3 for
+    ``[x, y, z]``).
     ``min_spacing`` (metres, centre to centre) is enforced by rejection sampling: each agent is
     redrawn up to ``max_tries`` times; if an agent cannot be placed the whole configuration is
     redrawn, and after ``max_tries`` failed configurations a :class:`ScenarioError` says so.
@@ -209,10 +213,11 @@ class PositionSampler:
                 f"{', '.join(sorted(_POSITION_KEYS))}",
                 key=f"{key}.{unknown[0]}",
             )
-        regions = [r for r in ("box", "disc", "jitter") if r in value]
+        regions = [r for r in ("box", "disc", "ball", "jitter") if r in value]
         if len(regions) != 1:
             raise ScenarioError(
-                f"{key}: give exactly one of box, disc, jitter; got {regions or 'none'}", key=key
+                f"{key}: give exactly one of box, disc, ball, jitter; got {regions or 'none'}",
+                key=key,
             )
         region = regions[0]
         raw = value[region]
@@ -220,32 +225,36 @@ class PositionSampler:
             ok = (
                 isinstance(raw, list)
                 and len(raw) == 2
-                and all(isinstance(c, list) and len(c) == 2 for c in raw)
+                and all(isinstance(c, list) and len(c) in (2, 3) for c in raw)
+                and len(raw[0]) == len(raw[1])
                 and all(_is_number(x) and math.isfinite(x) for c in raw for x in c)
             )
-            if not ok or not (raw[0][0] < raw[1][0] and raw[0][1] < raw[1][1]):
+            if not ok or not all(a < b for a, b in zip(raw[0], raw[1])):
                 raise ScenarioError(
                     f"{key}.box: expected [[xmin, ymin], [xmax, ymax]] with xmin < xmax and "
-                    f"ymin < ymax, got {raw!r}",
+                    f"ymin < ymax (or [[xmin, ymin, zmin], [xmax, ymax, zmax]] in 3-D), got "
+                    f"{raw!r}",
                     key=f"{key}.box",
                 )
             params: tuple = (tuple(map(float, raw[0])), tuple(map(float, raw[1])))
-        elif region == "disc":
+        elif region in ("disc", "ball"):
+            d = 2 if region == "disc" else 3
             ok = (
                 isinstance(raw, dict)
                 and set(raw) == {"center", "radius"}
                 and isinstance(raw["center"], list)
-                and len(raw["center"]) == 2
+                and len(raw["center"]) == d
                 and all(_is_number(x) and math.isfinite(x) for x in raw["center"])
                 and _is_number(raw["radius"])
                 and math.isfinite(raw["radius"])
                 and raw["radius"] > 0
             )
             if not ok:
+                pt = "[x, y]" if d == 2 else "[x, y, z]"
                 raise ScenarioError(
-                    f"{key}.disc: expected {{center = [x, y], radius = r}} with r > 0, "
+                    f"{key}.{region}: expected {{center = {pt}, radius = r}} with r > 0, "
                     f"got {raw!r}",
-                    key=f"{key}.disc",
+                    key=f"{key}.{region}",
                 )
             params = (tuple(map(float, raw["center"])), float(raw["radius"]))
         else:
@@ -278,8 +287,8 @@ class PositionSampler:
     def to_dict(self) -> dict[str, Any]:
         if self.region == "box":
             d: dict[str, Any] = {"box": [list(self.params[0]), list(self.params[1])]}
-        elif self.region == "disc":
-            d = {"disc": {"center": list(self.params[0]), "radius": self.params[1]}}
+        elif self.region in ("disc", "ball"):
+            d = {self.region: {"center": list(self.params[0]), "radius": self.params[1]}}
         else:
             d = {"jitter": self.params[0]}
         if self.min_spacing is not None:
@@ -288,6 +297,13 @@ class PositionSampler:
             d["count"] = self.count
         d["max_tries"] = self.max_tries
         return d
+
+    @property
+    def dim(self) -> int | None:
+        """Dimension of the region (``None`` for ``jitter``: the base scenario's)."""
+        if self.region == "box":
+            return len(self.params[0])
+        return {"disc": 2, "ball": 3}.get(self.region)
 
     def _draw_one(self, rng: np.random.Generator, anchor: np.ndarray | None) -> np.ndarray:
         if self.region == "box":
@@ -299,8 +315,17 @@ class PositionSampler:
             rho = r * math.sqrt(rng.uniform())
             phi = rng.uniform(0.0, 2.0 * math.pi)
             return np.array([cx + rho * math.cos(phi), cy + rho * math.sin(phi)])
+        if self.region == "ball":
+            c, r = self.params
+            # cube root of a uniform volume fraction: uniform density over the ball; the
+            # direction is uniform on the sphere (uniform z = cos(polar angle) and azimuth)
+            rho = r * rng.uniform() ** (1.0 / 3.0)
+            z = rng.uniform(-1.0, 1.0)
+            phi = rng.uniform(0.0, 2.0 * math.pi)
+            q = math.sqrt(max(1.0 - z * z, 0.0))
+            return np.array(c) + rho * np.array([q * math.cos(phi), q * math.sin(phi), z])
         assert anchor is not None
-        return anchor + rng.normal(0.0, self.params[0], size=2)
+        return anchor + rng.normal(0.0, self.params[0], size=anchor.shape[0])
 
     def sample(
         self,
@@ -309,9 +334,10 @@ class PositionSampler:
         base_positions: np.ndarray | None = None,
         min_spacing: float = 0.0,
     ) -> np.ndarray:
-        """Draw ``n`` positions, shape ``(n, 2)``, float64, metres.
+        """Draw ``n`` positions, shape ``(n, d)``, float64, metres (``d`` the region's
+        dimension, or the base positions' for ``jitter``).
 
-        ``base_positions`` ``(n, 2)`` is required for ``jitter``.  ``min_spacing`` is used when
+        ``base_positions`` ``(n, d)`` is required for ``jitter``.  ``min_spacing`` is used when
         the sampler has none of its own.
         """
         if self.region == "jitter" and (base_positions is None or len(base_positions) != n):
@@ -322,7 +348,8 @@ class PositionSampler:
             )
         spacing = self.min_spacing if self.min_spacing is not None else min_spacing
         spacing_sq = spacing * spacing
-        out = np.empty((n, 2), dtype=np.float64)
+        dim = self.dim or (2 if base_positions is None else int(base_positions.shape[1]))
+        out = np.empty((n, dim), dtype=np.float64)
         for _attempt in range(self.max_tries):
             placed = 0
             while placed < n:
@@ -652,11 +679,11 @@ def parse_sweep(
 
 
 def _base_agents(spec: SweepSpec) -> tuple[np.ndarray | None, float]:
-    """The base scenario's initial positions ``(n, 2)`` and largest radius (metres)."""
+    """The base scenario's initial positions ``(n, d)`` and largest radius (metres)."""
     from .scenario import load_scenario  # lazy: keeps the spec layer importable on its own
 
     agents = load_scenario(spec.base, spec.fixed or None).agents
-    positions = np.asarray(agents.positions, dtype=np.float64).reshape(-1, 2)
+    positions = np.asarray(agents.positions, dtype=np.float64)
     radius = np.asarray(agents.radius, dtype=np.float64)
     return positions, float(radius.max()) if radius.size else 0.0
 
@@ -688,6 +715,15 @@ def validate_against_base(spec: SweepSpec) -> None:
         attempt("random", key, {**spec.fixed, key: dist.draw(rng)})
     if spec.positions is not None:
         base_pos, _ = _base_agents(spec)
+        dim = spec.positions.dim
+        if dim is not None and base_pos is not None and dim != base_pos.shape[1]:
+            region = spec.positions.region
+            raise ScenarioError(
+                f"initial.positions.{region}: a {dim}-D region, but the base scenario "
+                f"{spec.base!r} is {base_pos.shape[1]}-D (its agents.positions are "
+                f"{'[x, y]' if base_pos.shape[1] == 2 else '[x, y, z]'})",
+                key=f"initial.positions.{region}",
+            )
         first = plan_sweep(spec, limit=1)[0]
         attempt("initial", "positions", dict(first.overrides))
         if spec.positions.count is not None and base_pos is not None:
