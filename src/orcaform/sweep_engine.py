@@ -237,7 +237,9 @@ class _DaskEngine:
                         n_workers=self.workers,
                         threads_per_worker=1,
                         processes=True,
-                        dashboard_address=None,
+                        # a free port: None still binds 8787, and warns when another
+                        # process (a parallel sweep, a test run) already has it
+                        dashboard_address=":0",
                         silence_logs=logging.CRITICAL,
                         # parallelism comes from the workers; one numba thread each avoids
                         # oversubscribing the cores
