@@ -28,7 +28,7 @@ from ..errors import InputError
 from ..orca.api import _count_array, _param_array, _scalar, _state_array
 from ..orca.lp import linear_program2, linear_program3
 from ..orca.neighbors import _query_slots, build_grid_into, choose_cell_size, grid_work_size
-from .lines import AVO_SAMPLES, avo_agent_line, sample_table, speed_lines
+from .lines import AVO_SAMPLES, avo_agent_line, speed_lines
 
 __all__ = ["AvoSolver", "compute_velocities"]
 
@@ -90,8 +90,7 @@ def avo_new_velocity(px, py, vx, vy, pvx, pvy, rad, speed, accel, delta, tau, ti
     """
     speed_lines(vx, vy, speed, lines)
     n_lines = 2
-    if n_nbrs > 0:
-        sample_table(time_step, tau, delta, tab)
+    tab[AVO_SAMPLES, 0] = 0.0  # this agent's sample table is empty
     for k in range(n_nbrs):
         ok, lpx, lpy, ldx, ldy = avo_agent_line(
             px, py, vx, vy, rad, accel, delta, tau,
@@ -130,7 +129,7 @@ def _avo_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparam
     nb = np.empty((6, k_buf))
     lines = np.empty((k_buf + 2, 4))
     proj_lines = np.empty((k_buf + 2, 4))
-    tab = np.empty((AVO_SAMPLES, 6))
+    tab = np.empty((AVO_SAMPLES + 1, 6))
     smp = np.empty((AVO_SAMPLES, 2))
     inter = np.empty((2 * AVO_SAMPLES, 2))
     res = np.empty((_CHUNK, 2))

@@ -28,7 +28,7 @@ from numba import njit
 
 from ..config import KERNEL_FLAGS, RVO_EPSILON
 
-__all__ = ["AVO_SAMPLES", "avo_agent_line", "sample_table", "speed_lines"]
+__all__ = ["AVO_SAMPLES", "avo_agent_line", "sample_row", "speed_lines"]
 
 _EPS = RVO_EPSILON
 #: AVO2's AVO_MAX_STEPS + 1: the number of boundary samples between time step and horizon.
@@ -65,23 +65,22 @@ _T, _E, _H, _S, _K, _DE = range(6)
 
 
 @njit(**KERNEL_FLAGS)
-def sample_table(time_step, time_horizon, accel_interval, tab):
-    """The neighbour-independent part of the boundary samples of one agent, row i for
-    ``t_i = time_step + i (time_horizon - time_step) / 100``: ``t``, ``E = exp(-t/delta) - 1``,
-    ``h = 1 / (t + delta E)``, ``s = delta E + (E + 1) t``, ``k = delta + t / E``,
-    ``delta E``.  Computed once per agent instead of once per neighbour (the same
-    expressions, so the same bits as AVO2's per-sample evaluation)."""
+def sample_row(time_step, time_horizon, accel_interval, tab, i):
+    """Row i of an agent's table of the neighbour-independent parts of the boundary samples,
+    for ``t_i = time_step + i (time_horizon - time_step) / 100``: ``t``,
+    ``E = exp(-t/delta) - 1``, ``h = 1 / (t + delta E)``, ``s = delta E + (E + 1) t``,
+    ``k = delta + t / E``, ``delta E``.  Filled on first use and reused for every neighbour
+    (the same expressions, so the same bits as AVO2's per-sample evaluation)."""
     delta = accel_interval
     dt = time_step
-    for i in range(AVO_SAMPLES):
-        t = dt + (float(i) * (time_horizon - dt)) / _STEPS
-        e = math.exp(-t / delta) - 1.0
-        tab[i, _T] = t
-        tab[i, _E] = e
-        tab[i, _H] = 1.0 / (t + delta * e)
-        tab[i, _S] = delta * e + (e + 1.0) * t
-        tab[i, _K] = delta + t / e
-        tab[i, _DE] = delta * e
+    t = dt + (float(i) * (time_horizon - dt)) / _STEPS
+    e = math.exp(-t / delta) - 1.0
+    tab[i, _T] = t
+    tab[i, _E] = e
+    tab[i, _H] = 1.0 / (t + delta * e)
+    tab[i, _S] = delta * e + (e + 1.0) * t
+    tab[i, _K] = delta + t / e
+    tab[i, _DE] = delta * e
 
 
 @njit(**KERNEL_FLAGS)
@@ -160,8 +159,9 @@ def avo_agent_line(
         The same for B.
     time_step : float
         Simulation step (s).
-    tab : (AVO_SAMPLES, 6) float64
-        A's sample table (:func:`sample_table`).
+    tab : (AVO_SAMPLES + 1, 6) float64
+        A's sample table (:func:`sample_row`); ``tab[AVO_SAMPLES, 0]`` counts the rows filled
+        so far (set it to 0 for a new agent).
     smp : (>= AVO_SAMPLES, 2) float64
         Scratch for the boundary samples (overwritten).
     inter : (>= 2 * (AVO_SAMPLES - 1), 2) float64
@@ -228,6 +228,9 @@ def avo_agent_line(
         last_time = dt
         r_signed = lam * r
         for i in range(AVO_SAMPLES):
+            if i >= tab[AVO_SAMPLES, 0]:
+                sample_row(dt, tau, delta, tab, i)
+                tab[AVO_SAMPLES, 0] = i + 1
             t = tab[i, _T]
             bx, by = _boundary(rpx, rpy, rvx, rvy, r_signed, tab, i)
             if bx != bx:
