@@ -19,8 +19,9 @@ repository (never committed)::
 mean seconds per ``doStep``; the thread count comes from ``OMP_NUM_THREADS``).  Pass its path
 with ``--native``; without it (or when it is missing) only orcaform is timed.  Timed: AVO2's
 ``doStep`` alone, orcaform's ``compute_velocities`` (validation included, update excluded),
-each on its own trajectory from the same start.  Each case measures both engines in the same
-run; the load average is printed, since the machine is shared.
+each on its own trajectory from the same start.  The two engines alternate ``--repeats`` times
+per case and the best (least disturbed) time of each is kept, so that both see the same load;
+the load average is printed, since the machine is shared.
 
 Usage::
 
@@ -103,8 +104,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", type=int, nargs="*", default=[10_000, 100_000])
     ap.add_argument("--scenes", nargs="*", default=["circle", "crowd"])
     ap.add_argument("--threads", type=int, nargs="*", default=[1, 2])
-    ap.add_argument("--steps", type=int, default=None, help="steps per case (default: 40 at "
-                    "10k agents, 10 at 100k)")
+    ap.add_argument("--steps", type=int, default=None, help="steps per case (default: 20 at "
+                    "10k agents, 5 at 100k)")
+    ap.add_argument("--repeats", type=int, default=3, help="alternations per case (best kept)")
     args = ap.parse_args(argv)
     native = args.native if args.native is not None and args.native.is_file() else None
     if args.native is not None and native is None:
@@ -117,11 +119,16 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     for kind in args.scenes:
         for n in args.sizes:
-            steps = args.steps or (40 if n <= 10_000 else 10)
+            steps = args.steps or (20 if n <= 10_000 else 5)
             for t in args.threads:
                 t = min(t, numba.config.NUMBA_NUM_THREADS)
-                ours = time_orcaform(kind, n, steps, t)
-                peer = time_native(native, kind, n, steps, t) if native else None
+                ours = peer = None
+                for _ in range(max(args.repeats, 1)):
+                    x = time_orcaform(kind, n, steps, t)
+                    ours = x if ours is None else min(ours, x)
+                    if native:
+                        y = time_native(native, kind, n, steps, t)
+                        peer = y if peer is None else min(peer, y)
                 rate = n / ours / 1e6
                 prate = f"{n / peer / 1e6:.3f}" if peer else "-"
                 ratio = f"{peer / ours:.2f}x" if peer else "-"
