@@ -7,7 +7,9 @@ compiled pieces into one loop over the steps:
 
 1. the controller: :func:`orcaform.formation.consensus_serial` (eq. 3; knows nothing of ORCA),
    or straight-to-goal preferred velocities in goal scenarios;
-2. the preferred velocity ``v_pref = V + u dt`` plus the pre-drawn perturbation, clamped to
+2. the preferred velocity ``v_pref = V + u dt``; where the jam resolver
+   (:func:`orcaform.deadlock.jam_step`) finds an agent jammed, its detour velocity
+   (:func:`orcaform.deadlock.detour_velocities`); plus the pre-drawn perturbation, clamped to
    ``max_speed`` (:func:`clamp_speed_into`, the arithmetic of
    :func:`orcaform.simulation.clamp_speed`);
 3. avoidance: :func:`orcaform.orca.api.orca_step` (knows nothing of formations), or none;
@@ -30,6 +32,7 @@ import numpy as np
 from numba import njit
 
 from .config import KERNEL_FLAGS
+from .deadlock import detour_velocities, jam_step
 from .formation import consensus_serial
 from .orca.api import orca_step
 
@@ -69,10 +72,11 @@ def goal_velocities_into(p, goals, pref_speed, dt, out):
 
 @njit(**KERNEL_FLAGS)
 def _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, noise, max_speed, dt,
-               p, v, u, pl, vl, al, vp):
-    """The preferred velocities of step ``k`` into ``vp`` (``u``, ``pl``, ``vl``, ``al`` are
-    scratch: the leader's state of step ``k`` is copied into them, which costs less than a
-    view per step)."""
+               p, v, u, pl, vl, al, vp, jam, reset, err):
+    """The preferred velocities of step ``k`` into ``vp`` (``u``, ``pl``, ``vl``, ``al``,
+    ``err`` are scratch: the leader's state of step ``k`` is copied into them, which costs
+    less than a view per step).  ``jam = (on, state, params, speed, rate)``: the jam resolver
+    (off for the final record row); ``reset``: the formation changed at this step."""
     n = p.shape[0]
     if formation:
         indptr, indices, a, b, k1, k2 = ctl_args
@@ -86,6 +90,21 @@ def _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, noise, 
             vp[i, 1] = v[i, 1] + u[i, 1] * dt
     else:
         goal_velocities_into(p, goals, pref_speed, dt, vp)
+    jam_on, jam_state, jam_params, jam_speed, jam_rate = jam
+    if jam_on:
+        # the arithmetic of Simulation.run: err = P - P_L - H (formation) or P - goals
+        for i in range(n):
+            if formation:
+                err[i, 0] = p[i, 0] - pl[0] - h[i, 0]
+                err[i, 1] = p[i, 1] - pl[1] - h[i, 1]
+            else:
+                err[i, 0] = p[i, 0] - goals[i, 0]
+                err[i, 1] = p[i, 1] - goals[i, 1]
+        if jam_step(k, err, reset, jam_state, jam_params) > 0:
+            sx = vl[0] if formation else 0.0
+            sy = vl[1] if formation else 0.0
+            detour_velocities(vp, err, jam_state[9], jam_state[3], sx, sy, jam_speed, jam_rate,
+                              dt)  # fmt: skip
     if noise.shape[0] > 0:
         for i in range(n):
             vp[i, 0] = vp[i, 0] + noise[k, i, 0]
@@ -105,7 +124,7 @@ def _record(row, p, v, vp, out_pos, out_vel, out_pref):
 @njit(**KERNEL_FLAGS)
 def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase_of_step,
               lp, lv, la, goals, pref_speed, noise, max_speed, dt, avoid, solver_args, rec,
-              p, v, out_pos, out_vel, out_pref):
+              p, v, out_pos, out_vel, out_pref, jam):
     """Steps ``k_start .. k_stop - 1`` of a run, in place; returns the next record row.
 
     Parameters
@@ -133,6 +152,10 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
         State, updated in place.
     out_pos, out_vel, out_pref : (T, n, 2) float64
         Records: state and preferred velocity at each recorded step.
+    jam : tuple
+        ``(on, state, params, speed, rate)``: the jam resolver (``state``, ``params`` from
+        :meth:`~orcaform.deadlock.JamResolver.kernel_state` / ``kernel_params``, updated in
+        place; ``speed`` (n,) and ``rate`` of :func:`~orcaform.deadlock.detour_velocities`).
     """
     n = p.shape[0]
     u = np.empty((n, 2))
@@ -141,14 +164,18 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
     pl = np.empty(2)
     vl = np.empty(2)
     al = np.empty(2)
+    err = np.empty((n, 2))
+    jam_on, jam_state, jam_params, jam_speed, jam_rate = jam
+    off = (False, jam_state, jam_params, jam_speed, jam_rate)
     phase = phase_of_step[k_start]
     h = offsets[phase]
     for k in range(k_start, k_stop):
         if phase_of_step[k] != phase:
             phase = phase_of_step[k]
             h = offsets[phase]
+        reset = formation and k > 0 and phase_of_step[k] != phase_of_step[k - 1]
         _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, noise, max_speed,
-                   dt, p, v, u, pl, vl, al, vp)
+                   dt, p, v, u, pl, vl, al, vp, jam, reset, err)
         if k == rec[row]:
             _record(row, p, v, vp, out_pos, out_vel, out_pref)
             row += 1
@@ -165,7 +192,8 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
             p[i, 1] = p[i, 1] + v_new[i, 1] * dt
     if k_stop == n_steps:
         _preferred(n_steps, formation, ctl_args, offsets[phase_of_step[n_steps]], lp, lv, la,
-                   goals, pref_speed, noise, max_speed, dt, p, v, u, pl, vl, al, vp)
+                   goals, pref_speed, noise, max_speed, dt, p, v, u, pl, vl, al, vp, off, False,
+                   err)
         _record(row, p, v, vp, out_pos, out_vel, out_pref)
         row += 1
     return row
