@@ -100,7 +100,8 @@ def test_check_prints_the_stability_report(capsys):
 def test_list_names_the_builtins(capsys):
     assert main(["list"]) == 0
     names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
-    assert names == ["avo-circle", "blocks", "circle", "paper-1", "paper-1-avo", "paper-2"]
+    assert names == ["avo-circle", "blocks", "circle", "paper-1", "paper-1-avo", "paper-2",
+                     "sphere", "uav-cube"]
 
 
 # --------------------------------------------------------------------------- mistakes

@@ -13,7 +13,8 @@ from orcaform.errors import GraphError, ScenarioError
 from orcaform.graph import paper_fig2
 from orcaform.scenario import list_scenarios, load_scenario, scenario_from_dict
 
-BUILTINS = ["avo-circle", "blocks", "circle", "paper-1", "paper-1-avo", "paper-2"]
+BUILTINS = ["avo-circle", "blocks", "circle", "paper-1", "paper-1-avo", "paper-2", "sphere",
+            "uav-cube"]
 
 
 def test_builtins_listed_and_load():

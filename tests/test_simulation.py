@@ -20,6 +20,7 @@ from orcaform.simulation import Simulation, SimulationResult, clamp_speed, goal_
 # test_paper.py, the full circle/blocks runs are too long for the suite).
 SHORT = {"circle": 120.0, "blocks": 60.0}  # long enough for the crowds to meet
 SHORT["avo-circle"] = 60.0  # the start only; the full run is in test_avo_loop.py
+SHORT["sphere"] = 10.0  # 812 agents in 3-D: the start (and its three overlapping pairs)
 
 
 @pytest.mark.parametrize("name", list_scenarios())
@@ -27,13 +28,15 @@ def test_every_builtin_runs(name):
     over = {"duration": SHORT[name]} if name in SHORT else None
     sc = load_scenario(name, over)
     res = Simulation(sc).run()
-    T, n = sc.n_steps + 1, sc.n_agents
-    assert res.positions.shape == res.velocities.shape == res.pref_velocities.shape == (T, n, 2)
-    assert res.offsets.shape == (T, n, 2) and res.leader_position.shape == (T, 2)
+    T, n, d = sc.n_steps // sc.record_every + 1, sc.n_agents, sc.dim
+    if sc.n_steps % sc.record_every:
+        T += 1  # the last step is always recorded
+    assert res.positions.shape == res.velocities.shape == res.pref_velocities.shape == (T, n, d)
+    assert res.offsets.shape == (T, n, d) and res.leader_position.shape == (T, d)
     assert res.time.shape == (T,) and res.time[0] == 0.0
     np.testing.assert_array_equal(res.positions[0], sc.agents.positions)
     assert np.all(np.isfinite(res.positions))
-    speed = np.hypot(res.velocities[..., 0], res.velocities[..., 1])
+    speed = np.linalg.norm(res.velocities, axis=-1)
     # ORCA exceeds max_speed only by the LP's rounding, 16 u (|p| + R)^2 / R (see
     # test_orca_properties.speed_rounding_bound): 1e-9 R covers line points |p| up to ~700 R
     # (measured here: no speed above max_speed at all)

@@ -55,6 +55,7 @@ __all__ = [
     "JamResolver",
     "MECHANISMS",
     "detour_velocities",
+    "detour_velocities3",
     "jam_step",
     "jam_update",
 ]
@@ -144,7 +145,7 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
     ----------
     k : int
         Step index.
-    err : ndarray (n, 2)
+    err : ndarray (n, d), d = 2 or 3
         ``P - target`` of every agent (m).
     reset : bool
         The targets jumped this step (formation change): forget progress, close episodes.
@@ -191,7 +192,11 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
     cap = events.shape[0]
     count = 0
     for i in range(n):
-        d = math.sqrt(err[i, 0] * err[i, 0] + err[i, 1] * err[i, 1])
+        # any dimension; in 2-D (0 + x^2) + y^2 is x^2 + y^2 bit for bit
+        sq = 0.0
+        for c in range(err.shape[1]):
+            sq += err[i, c] * err[i, c]
+        d = math.sqrt(sq)
         if reset:
             best[i] = np.inf
             until[i] = -1
@@ -316,6 +321,30 @@ def detour_velocities(v_pref, err, active, angle, slot_vx, slot_vy, speed, rate,
                 v_pref[i, 1] = slot_vy + s * tx + c * ty
 
 
+@njit(**KERNEL_FLAGS)
+def detour_velocities3(v_pref, err, active, angle, slot_v, speed, rate, dt):
+    """:func:`detour_velocities` in 3-D: the turn is about the vertical axis through the agent.
+
+    ``v_pref[i] = V_slot + s_i R_z(angle_i) (-err_i / |err_i|)``: the horizontal part of the
+    direction to the target is rotated (to the right for ``angle < 0``, seen from above), its
+    vertical part is kept, so the rule is the same consistent side-passing as in the plane
+    (and exactly it for agents in one horizontal plane).  ``slot_v`` (3,) is the targets'
+    velocity; the other arguments as in :func:`detour_velocities`.
+    """
+    for i in range(err.shape[0]):
+        if active[i]:
+            d = math.sqrt(err[i, 0] * err[i, 0] + err[i, 1] * err[i, 1] + err[i, 2] * err[i, 2])
+            if d > 0.0:
+                sp = min(speed[i], rate * d, d / dt) / d
+                tx = -err[i, 0] * sp
+                ty = -err[i, 1] * sp
+                c = math.cos(angle[i])
+                s = math.sin(angle[i])
+                v_pref[i, 0] = slot_v[0] + c * tx - s * ty
+                v_pref[i, 1] = slot_v[1] + s * tx + c * ty
+                v_pref[i, 2] = slot_v[2] - err[i, 2] * sp
+
+
 # --------------------------------------------------------------------------- wrapper
 
 
@@ -409,7 +438,13 @@ class JamResolver:
     def steer(self, v_pref: np.ndarray, err: np.ndarray, slot_velocity: np.ndarray,
               speed: np.ndarray, rate: float, dt: float) -> None:
         """Point the active agents' preferred velocities at their detour targets, in place
-        (see :func:`detour_velocities`)."""
+        (see :func:`detour_velocities`; 3-D states: :func:`detour_velocities3`)."""
+        if v_pref.shape[1] == 3:
+            detour_velocities3(v_pref, np.ascontiguousarray(err, dtype=np.float64), self.active,
+                               self.angle, np.ascontiguousarray(slot_velocity, dtype=np.float64),
+                               np.ascontiguousarray(speed, dtype=np.float64), float(rate),
+                               float(dt))  # fmt: skip
+            return
         detour_velocities(v_pref, np.ascontiguousarray(err, dtype=np.float64), self.active,
                           self.angle, float(slot_velocity[0]), float(slot_velocity[1]),
                           np.ascontiguousarray(speed, dtype=np.float64), float(rate),

@@ -326,9 +326,6 @@ def orca3d_obstacles(solids: tuple[Any, ...]) -> Any:
                        boxes=np.array(boxes).reshape(-1, 6))  # fmt: skip
 
 
-_ZERO2 = np.zeros(2)
-
-
 def _assign_slots(plan: Any, phase: int, relative_positions: np.ndarray) -> Any:
     """``plan`` with the offsets of ``phase`` re-assigned to the followers optimally
     (``[formation] assignment = "optimal"``, :func:`orcaform.formation.optimal_assignment`)."""
@@ -359,8 +356,8 @@ def _jam_kernel_args(jam: Any, sc: Scenario, pref_speed: np.ndarray | None) -> t
 
 def _jam_resolver(scenario: Scenario) -> Any:
     """The scenario's :class:`~orcaform.deadlock.JamResolver`, or None when it is off."""
-    if scenario.deadlock != "resolve" or not scenario.collision_avoidance or scenario.dim != 2:
-        return None  # (the detour turns in the plane: 3-D runs are not resolved)
+    if scenario.deadlock != "resolve" or not scenario.collision_avoidance:
+        return None
     from .deadlock import JamResolver
 
     return JamResolver(scenario.n_agents, scenario.dt, seed=scenario.seed)
@@ -556,7 +553,7 @@ class Simulation:
                 if jam is not None and not final:
                     err = p - a.goals
                     if jam.update(k, err).any():
-                        jam.steer(vp, err, _ZERO2, pref_speed, np.inf, dt)
+                        jam.steer(vp, err, np.zeros(d), pref_speed, np.inf, dt)
             if a.pref_noise > 0.0 and d == 2:
                 # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
                 draw = rng.random((n, 2))
