@@ -58,9 +58,17 @@ def test_uav_cube_avoids_everything_and_re_forms():
         assert ph["error_max_end"] < 0.01
     # the sphere is on the path: follower 8 has to go round it (it would go through it)
     assert m["min_obstacle_clearance"] < 0.01
-    # nobody jams, so the default jam resolution never acts: the run is plain ORCA-3D's
+    # the default jam resolution acts only while follower 8 goes round the sphere (its
+    # neighbours wait for it, far from their slots, for the detector's 3 s window) and each
+    # such episode clears at once
+    log = res.deadlock_log
+    for e in log["episodes"]:
+        assert 50.0 < e["detected"] < 60.0 and e["cleared"] is not None
+    # plain ORCA-3D (resolution off) meets every requirement as well
     plain = Simulation(load_scenario("uav-cube", {"collision_avoidance.deadlock": "off"})).run()
-    np.testing.assert_array_equal(plain.positions, res.positions)
+    mp = plain.metrics()
+    assert mp["collisions"] == 0 and mp["obstacle_collisions"] == 0 and not mp["deadlock"]
+    assert all(ph["error_max_end"] < 0.01 for ph in mp["phases"])
 
 
 def test_uav_cube_without_avoidance_overlaps():
