@@ -757,8 +757,12 @@
     }
     setRow(e.row);
   };
-  const order = { closest: 0, collision: 1, deadlock: 2, change: 3 };
-  const sorted = run.events.slice().sort((p, q) => order[p.kind] - order[q.kind] || p.t - q.t);
+  // the closest approach, the first collision, the deadlock episodes (the first jam first),
+  // the formation changes, then the other collisions (there can be hundreds)
+  const firstCollision = run.events.find((e) => e.kind === "collision");
+  const rank = (e) => e.kind === "closest" ? 0 : e === firstCollision ? 1
+    : ({ deadlock: 2, change: 3, collision: 4 })[e.kind];
+  const sorted = run.events.slice().sort((p, q) => rank(p) - rank(q) || p.t - q.t);
   for (const e of sorted) {
     const b = document.createElement("button");
     b.type = "button"; b.className = e.kind; b.textContent = describe(e);
