@@ -51,6 +51,10 @@ METRICS_DEFAULTS: dict[str, float] = {
     "deadlock_time": 5.0,  # s: for longer than this
 }
 
+#: Values of ``[collision_avoidance] deadlock`` and ``[formation] assignment``.
+DEADLOCK_MODES = ("resolve", "off")
+ASSIGNMENT_MODES = ("fixed", "optimal")
+
 _TOP_KEYS = {
     "name", "description", "dt", "duration", "seed", "record_every",
     "agents", "control", "graph", "leader", "formation", "collision_avoidance",
@@ -154,11 +158,16 @@ class LeaderSpec:
 @dataclass(frozen=True)
 class FormationSpec:
     """Offsets ``H`` (n, 2) from the leader, and the later changes ``[(time, H), ...]``;
-    ``transitions[c]`` is the blend time (s) of change c (0 = instant)."""
+    ``transitions[c]`` is the blend time (s) of change c (0 = instant).
+
+    ``assignment`` is ``"fixed"`` (follower i takes slot i of every change, as the paper) or
+    ``"optimal"`` (at each change the followers are assigned to the new slots so that the sum
+    of squared distances is least; see :func:`orcaform.formation.optimal_assignment`)."""
 
     offsets: np.ndarray
     changes: tuple[tuple[float, np.ndarray], ...] = ()
     transitions: tuple[float, ...] = ()
+    assignment: str = "fixed"
 
 
 @dataclass(frozen=True)
@@ -194,6 +203,9 @@ class Scenario:
     formation : FormationSpec or None
     collision_avoidance : bool
         ``False`` gives pure formation control (``v_new = v_pref``).
+    deadlock : str
+        ``"resolve"`` (default: jams are detected and broken, :mod:`orcaform.deadlock`) or
+        ``"off"`` (plain RVO2 behaviour).  Only acts when ``collision_avoidance`` is on.
     avoidance_method : str
         ``"orca"``, ``"avo"`` or ``"none"`` (``collision_avoidance`` is False exactly for
         ``"none"``).
@@ -224,6 +236,7 @@ class Scenario:
     collision_avoidance: bool
     obstacles: tuple[np.ndarray, ...]
     metrics: MetricsSpec
+    deadlock: str = "resolve"
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
     avoidance_method: str = "orca"
@@ -571,9 +584,13 @@ def scenario_from_dict(
         formation = _formation(c, raw["formation"], n)
 
     ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}),
-                 {"enabled", "method"})
+                 {"enabled", "method", "deadlock"})  # fmt: skip
     method = _avoidance_method(c, ca, agents, raw)
     enabled = method != "none"
+    deadlock = ca.get("deadlock", "resolve")
+    if deadlock not in DEADLOCK_MODES:
+        raise c.fail("collision_avoidance.deadlock", deadlock,
+                     " or ".join(repr(m) for m in DEADLOCK_MODES))  # fmt: skip
 
     if c.dim == 3:
         obstacles, solids = (), _solids(c, raw.get("obstacles", []))
@@ -591,7 +608,7 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        source=source, raw=raw, avoidance_method=method, solids=solids,
+        deadlock=deadlock, source=source, raw=raw, avoidance_method=method, solids=solids,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)
@@ -801,7 +818,11 @@ def _leader(c: _Checker, value: Any) -> LeaderSpec:
 
 def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
     # Changes after the end are allowed (they never happen): `--duration` may shorten a run.
-    f = c.table("formation", value, {"offsets", "changes"})
+    f = c.table("formation", value, {"offsets", "changes", "assignment"})
+    assignment = f.get("assignment", "fixed")
+    if assignment not in ASSIGNMENT_MODES:
+        raise c.fail("formation.assignment", assignment,
+                     " or ".join(repr(m) for m in ASSIGNMENT_MODES))  # fmt: skip
     if "offsets" not in f:
         raise ScenarioError(f"{c.source}: missing required key 'formation.offsets'",
                             key="formation.offsets")  # fmt: skip
@@ -827,7 +848,7 @@ def _formation(c: _Checker, value: Any, n: int) -> FormationSpec:
                                     strict=False))
         last = t
     return FormationSpec(offsets=offsets, changes=tuple(changes),
-                         transitions=tuple(transitions))
+                         transitions=tuple(transitions), assignment=assignment)
 
 
 def _obstacles(c: _Checker, value: Any) -> tuple[np.ndarray, ...]:
