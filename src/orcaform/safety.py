@@ -27,8 +27,9 @@ them it is returned untouched, bit for bit.  The rule and its proofs are in
 
 Three tiers, as in :mod:`orcaform.orca.api`:
 
-* serial kernels: :func:`agent_constraints` / :func:`solve_agent` (one agent) and
-  :func:`_safety_chunk` (a chunk of agents in grid order, writing into preallocated output);
+* serial kernels: :func:`pair_constraint`, :func:`edge_constraint`, :func:`solve_agent` (one
+  agent), :func:`range_scan` (neighbours in the grid) and :func:`_safety_chunk` (a chunk of
+  agents in grid order, writing into preallocated output);
 * :func:`safety_driver`, one ``@njit(parallel=True)`` driver over the chunks with a
   ``serial`` switch (no serial twin), callable from other numba code;
 * :func:`safe_velocities` and :class:`SafetyFilter`, which validate and call the driver.
