@@ -71,6 +71,9 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME)")
     r.add_argument("--no-avoidance", action="store_true",
                    help="switch ORCA off: pure formation control (v_new = v_pref)")
+    r.add_argument("--no-safety", action="store_true",
+                   help="switch the no-overlap safety layer off (plain RVO2 behaviour; same "
+                   "as --set collision_avoidance.safety=false)")
     r.add_argument("--animate", action="store_true", help="also write animation.gif")
     r.add_argument("--html", action="store_true", help="also write viewer.html, the "
                    "interactive viewer (orcaform view)")  # fmt: skip
@@ -204,6 +207,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.no_avoidance:
         overrides["collision_avoidance.enabled"] = False
         overrides["collision_avoidance.method"] = "none"
+    if args.no_safety:
+        overrides["collision_avoidance.safety"] = False
     sc = load_scenario(args.scenario, overrides or None)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     if out.exists() and not out.is_dir():
@@ -278,6 +283,8 @@ def format_summary(m: dict[str, Any]) -> str:
     """The short table ``orcaform run`` prints, from a metrics dict."""
     method = m.get("avoidance_method", "orca" if m["collision_avoidance"] else "none")
     ca = {"orca": "ORCA on", "avo": "AVO on"}.get(method, "collision avoidance OFF")
+    if m["collision_avoidance"]:
+        ca += " + safety layer" if m.get("safety") else ", safety layer off"
     rows = [
         ("min clearance", _g(m["min_clearance"], " m", ".4g")
          + ("  (no overlap)" if (m["min_clearance"] or 0) >= 0 else "  (OVERLAP)")),
@@ -303,9 +310,20 @@ def format_summary(m: dict[str, Any]) -> str:
         share = m["saturated_step_share"]
         rows.append(("max_accel", f"{m['max_accel']:g} m/s^2; u saturated in "
                      + ("-" if share is None else f"{100 * share:.3g} %") + " of steps"))
-        if method == "orca":
+        if method == "orca" and m.get("safety"):
+            rows.append(("NOTE", "ORCA ignores max_accel; the safety layer then bounds every "
+                         "velocity change by max_accel * dt (braking distance included)"))
+        elif method == "orca":
             rows.append(("NOTE", "ORCA ignores max_accel: it may change a velocity by any "
                          "amount within a step (use collision_avoidance.method = 'avo')"))
+    if m.get("safety"):
+        if m["safety_steps"]:
+            rows.append(("safety layer", f"acted in {m['safety_steps']} steps "
+                         f"({m['safety_agent_steps']} agent-steps, first at t = "
+                         f"{m['safety_first_time']:g} s), |dv| max "
+                         f"{m['safety_dv_max']:.3g} m/s, mean {m['safety_dv_mean']:.3g} m/s"))
+        else:
+            rows.append(("safety layer", "never acted"))
     if m["deadlock"]:
         agents = m["deadlock_agents"]
         shown = ", ".join(map(str, agents[:10])) + (" ..." if len(agents) > 10 else "")

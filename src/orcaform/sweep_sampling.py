@@ -128,11 +128,11 @@ def plan_sweep(spec: SweepSpec, *, limit: int | None = None) -> list[RunCase]:
 
 
 def _base_agents(spec: SweepSpec) -> tuple[np.ndarray | None, float]:
-    """The base scenario's initial positions ``(n, 2)`` and largest radius (metres)."""
+    """The base scenario's initial positions ``(n, d)`` and largest radius (metres)."""
     from .scenario import load_scenario  # lazy: keeps the spec layer importable on its own
 
     agents = load_scenario(spec.base, spec.fixed or None).agents
-    positions = np.asarray(agents.positions, dtype=np.float64).reshape(-1, 2)
+    positions = np.asarray(agents.positions, dtype=np.float64)
     radius = np.asarray(agents.radius, dtype=np.float64)
     return positions, float(radius.max()) if radius.size else 0.0
 
@@ -164,6 +164,15 @@ def validate_against_base(spec: SweepSpec) -> None:
         attempt("random", key, {**spec.fixed, key: dist.draw(rng)})
     if spec.positions is not None:
         base_pos, _ = _base_agents(spec)
+        dim = spec.positions.dim
+        if dim is not None and base_pos is not None and dim != base_pos.shape[1]:
+            region = spec.positions.region
+            raise ScenarioError(
+                f"initial.positions.{region}: a {dim}-D region, but the base scenario "
+                f"{spec.base!r} is {base_pos.shape[1]}-D (its agents.positions are "
+                f"{'[x, y]' if base_pos.shape[1] == 2 else '[x, y, z]'})",
+                key=f"initial.positions.{region}",
+            )
         first = plan_sweep(spec, limit=1)[0]
         attempt("initial", "positions", dict(first.overrides))
         if spec.positions.count is not None and base_pos is not None:

@@ -398,7 +398,7 @@ def _scalar(value: Any, name: str) -> float:
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a real number > 0, got {value!r}") from None
     if not (math.isfinite(x) and x > 0.0):
-        raise InputError(f"{name} must be finite and > 0, got {value!r}")
+        raise InputError(f"{name} must be finite and > 0, got {x!r}")
     return x
 
 
