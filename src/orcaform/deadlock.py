@@ -83,6 +83,9 @@ class JamParams:
         Progress = getting at least this much closer than the best distance so far (m).
     hold : float
         How long one action steers to the detour target (s).
+    approach : float
+        In a formation the detour speed relative to the slot is ``min(max_speed, d /
+        approach)``: the distance ``d`` would be covered in ``approach`` seconds (s).
     hold_growth : int
         Each repeat (an episode in a row after one that did not clear) acts this many times
         longer than the last, up to ``max_hold`` (s).
@@ -116,6 +119,7 @@ class JamParams:
     progress: float = 0.25
     hold: float = 30.0
     hold_growth: int = 1
+    approach: float = 5.0
     max_hold: float = 30.0
     clear_distance: float = 1.0
     side_angle: float = 45.0
@@ -324,8 +328,8 @@ def detour_velocities(v_pref, err, active, angle, slot_vx, slot_vy, speed, rate,
         Speed of the detour relative to the target (m/s): the preferred speed toward goals,
         ``max_speed`` in a formation.
     rate : float
-        Speed per metre of distance (1/s): ``1 / hold`` in a formation (cover the distance
-        in one action), ``inf`` toward goals.
+        Speed per metre of distance (1/s): ``1 / approach`` in a formation (cover the distance in
+        ``approach`` seconds), ``inf`` toward goals.
     dt : float
         Time step (s).
     """
@@ -399,7 +403,7 @@ class JamResolver:
             v = getattr(p, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise InputError(f"{name} = {v}: expected a finite number >= 0")
-        for name in ("window", "hold", "side_angle", "rest", "max_hold"):
+        for name in ("window", "hold", "side_angle", "rest", "max_hold", "approach"):
             v = getattr(p, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise InputError(f"{name} = {v}: expected a finite number > 0")

@@ -377,7 +377,7 @@ def _jam_kernel_args(jam: Any, sc: Scenario, pref_speed: np.ndarray | None) -> t
     on = jam is not None
     r = jam if on else JamResolver(sc.n_agents, sc.dt)
     if pref_speed is None:
-        speed, rate = sc.agents.max_speed, 1.0 / r.params.hold
+        speed, rate = sc.agents.max_speed, 1.0 / r.params.approach
     else:
         speed, rate = pref_speed, np.inf
     return (on, r.kernel_state(), r.kernel_params(),
@@ -582,7 +582,7 @@ class Simulation:
                 if jam is not None and not final:
                     err = p - lp_all[k] - h
                     if jam.update(k, err, reset=new_phase).any():
-                        jam.steer(vp, err, lv_all[k], a.max_speed, 1.0 / jam.params.hold, dt)
+                        jam.steer(vp, err, lv_all[k], a.max_speed, 1.0 / jam.params.approach, dt)
             else:
                 vp = (goal_velocities(p, a.goals, pref_speed, dt) if a.goal_rule == "arrive"
                       else circle_goal_velocities(p, a.goals, pref_speed))
