@@ -122,3 +122,37 @@ def test_matches_float32_library(replays, name):
     assert np.mean(err <= 1e-3) >= 0.9998, _worst(rows, err)
     assert np.mean(err <= 1e-5) >= 0.99, _worst(rows, err)
     assert err.max() <= 5e-2, _worst(rows, err)
+
+
+def test_symmetric_cube_swap_freezes_as_the_double_build(rvo2_3d_reference_dir):
+    """paper_params_3d run freely in float64 (the README: "Does the symmetric swap freeze?"):
+    the double build stops moving for good at step 3657 with the agents at the corners of a
+    cube of edge 0.6000000238 around the centre.  Bit-exact steps give exactly that."""
+    from orcaform.orca3d import VelocitySolver3D
+
+    meta = json.loads((rvo2_3d_reference_dir / "paper_params_3d.json").read_text())
+    agents = meta["agents"]
+    f32 = lambda x: float(np.float32(x))  # noqa: E731
+    a0 = agents[0]
+    dt = f32(meta["time_step"])
+    solver = VelocitySolver3D(8, time_step=dt, radius=f32(a0["radius"]),
+                              max_speed=f32(a0["max_speed"]),
+                              neighbor_dist=f32(a0["neighbor_dist"]),
+                              max_neighbors=a0["max_neighbors"],
+                              time_horizon=f32(a0["time_horizon"]))
+    p = np.array([a["position"] for a in agents], dtype=float)
+    goal = np.array([a["goal"] for a in agents], dtype=float)
+    v = np.zeros_like(p)
+    last_move = 0
+    for k in range(4000):
+        # The JSON's rule (Sphere.cc) in double: unit speed, g * (1 / |g|).
+        g = goal - p
+        g_sq = (g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1]) + g[:, 2] * g[:, 2]
+        pref = np.where((g_sq > 1.0)[:, None], g * (1.0 / np.sqrt(g_sq))[:, None], g)
+        v = solver(p, v, pref)
+        new = p + v * dt
+        if np.any(new != p):
+            last_move = k + 1
+        p = new
+    assert last_move == 3657
+    np.testing.assert_array_equal(np.abs(p), 0.3000000119209317)
