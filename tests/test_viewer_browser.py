@@ -2,8 +2,11 @@
 
 Playwright is in the test extra; its own browser downloads are never used: the tests launch
 the system Chromium through ``executable_path`` (``$ORCAFORM_CHROMIUM``, else ``chromium`` on
-the PATH; ``.ci/run`` installs it).  A missing Chromium or Playwright FAILS these tests, it
-does not skip them: the viewer is only tested when a browser really drew it.
+the PATH; ``.ci/run`` installs it).  In CI (``CI`` set, as ``.ci/run`` runs) a missing
+Chromium or Playwright FAILS these tests: the viewer is only tested when a browser really drew
+it.  On a user's machine without Debian's chromium (the README's Quick start installs only
+Python packages) they are skipped with that reason instead, so that the Quick start's test
+command stays green on a fresh machine.
 
 For paper-1 and paper-2 (full runs, through ``orcaform run --html``): no console or page
 errors, no request leaves ``file://``, the slider and its label, play/pause, and at the closest
@@ -40,12 +43,19 @@ OBSTACLE_RGB = [0xB0, 0xBE, 0xC5]  # viewer.js fills obstacles with #b0bec5
 OVERLAP_RGB = [0xD5, 0x00, 0x00]  # and rims overlapping agents with #d50000
 
 
+def _missing(reason: str) -> None:
+    """Fail in CI (which installs the browser), skip elsewhere with the reason."""
+    if os.environ.get("CI"):
+        pytest.fail(reason)
+    pytest.skip(reason + " (these browser tests fail instead of skipping when CI is set)")
+
+
 def chromium_path() -> str:
-    """The system Chromium; fail (never skip) when there is none."""
+    """The system Chromium; a failure in CI, a skip elsewhere when there is none."""
     path = os.environ.get("ORCAFORM_CHROMIUM") or shutil.which("chromium")
     if not path or not Path(path).exists():
-        pytest.fail("no Chromium: install Debian's chromium (apt-get install -y chromium, as "
-                    ".ci/run does) or set ORCAFORM_CHROMIUM to its path")  # fmt: skip
+        _missing("no Chromium: install Debian's chromium (apt-get install -y chromium, as "
+                 ".ci/run does) or set ORCAFORM_CHROMIUM to its path")  # fmt: skip
     return path
 
 
@@ -54,7 +64,7 @@ def browser() -> Iterator[object]:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:  # pragma: no cover - CI installs the test extra
-        pytest.fail("playwright is missing: pip install -e '.[test]'")
+        _missing("playwright is missing: pip install -e '.[test]'")
     exe = chromium_path()
     pw = sync_playwright().start()
     # launch() gives every browser a fresh temporary profile of its own (--user-data-dir)
