@@ -186,9 +186,6 @@ def test_example_scenarios_run(path):
         assert m["deadlock"] and m["deadlock_agents"] == [3, 5]
         assert 30.0 < m["deadlock_first_time"] < 45.0
         assert m["deadlock_unresolved_agents"] == []  # freed when the leader turns
-    elif sc.dim == 3:
-        # cube_swap_3d ships plain ORCA-3D's freeze (the jam resolution is planar): reported
-        assert not path.stem.startswith("cube_swap") or m["deadlock"]
     else:
         # jams may happen (ring24, triangle_swap ship one), but none is left at the end
         assert m["deadlock_unresolved_agents"] == []
