@@ -18,6 +18,14 @@ KERNEL_FLAGS: dict = {
     "boundscheck": False,
 }
 
+#: Flags for kernels on the hot path of one ORCA step (the serial driver's body, grid build,
+#: neighbour query, LP1/LP2): inlined into their callers at numba's IR level.  A call between
+#: compiled functions that passes arrays costs tens of nanoseconds (argument structs,
+#: reference counts), which for a handful of agents is most of a step: inlining these took a
+#: 4-agent ORCA step from 2.7 to 1.7 us (CPU time) for 12 % more compile time.  Same
+#: arithmetic either way (the reference tests are bit-exact).
+INLINE_FLAGS: dict = {**KERNEL_FLAGS, "inline": "always"}
+
 #: Flags for the ``prange`` drivers (parallel over agents).
 PARALLEL_FLAGS: dict = {**KERNEL_FLAGS, "parallel": True}
 

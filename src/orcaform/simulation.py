@@ -516,7 +516,9 @@ class Simulation:
 
         orca = _orca_stepper(sc) if sc.collision_avoidance else None
 
-        rec = np.unique(np.concatenate([steps_all[::every], [n_steps]]))
+        rec = steps_all[::every]
+        if rec[-1] != n_steps:  # the last step is always recorded
+            rec = np.append(rec, np.int64(n_steps))
         T = rec.size
         pos = np.empty((T, n, d))
         vel = np.empty((T, n, d))
@@ -588,7 +590,9 @@ class Simulation:
                 bar.close()
 
         offsets = np.stack(phase_offsets)[phase_of_step[rec]]
-        if sc.is_formation:
+        if sc.is_formation and any(t > 0.0 for t in plan.transitions):
+            # (Inside a blend the offsets in force are not a phase's; outside, plan.at gives
+            # the phase's offsets, which is what the stack holds: skip 4000 calls per run.)
             for r, k in enumerate(rec):
                 offsets[r] = plan.at(phase_of_step[k], times_all[k])[0]
         return SimulationResult(

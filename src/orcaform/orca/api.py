@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import ArrayLike
 
-from ..config import KERNEL_FLAGS, PARALLEL_FLAGS
+from ..config import INLINE_FLAGS, KERNEL_FLAGS, PARALLEL_FLAGS
 from ..errors import InputError
 from .lines import agent_orca_line
 from .lp import linear_program2, linear_program3
@@ -50,7 +50,7 @@ _PARALLEL_MIN_AGENTS = 512
 _VX, _VY, _RAD, _PVX, _PVY, _SPEED, _ND, _TAU, _TAU_OBST = range(2, 11)
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
            max_neighbors, time_horizon, time_horizon_obst, iwork, fwork):
     """Grid, agent state and parameters in grid order, and the neighbour-list width (serial,
@@ -111,7 +111,7 @@ def _chunk_scratch(k_cap, m):
     )
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def _orca_chunk(
     c, inv_time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv,
     skm, k_cap,
@@ -240,7 +240,7 @@ def _orca_driver_serial(
     )
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def _orca_serial_into(
     positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
     time_horizon, time_horizon_obst, time_step,

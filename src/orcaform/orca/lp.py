@@ -17,14 +17,14 @@ import math
 
 from numba import njit
 
-from ..config import KERNEL_FLAGS, RVO_EPSILON
+from ..config import INLINE_FLAGS, KERNEL_FLAGS, RVO_EPSILON
 
 __all__ = ["linear_program1", "linear_program2", "linear_program3"]
 
 _EPS = RVO_EPSILON
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def linear_program1(lines, line_no, radius, opt_x, opt_y, direction_opt):
     """Optimise on line ``line_no`` subject to lines ``0..line_no-1`` and the speed circle.
 
@@ -98,7 +98,7 @@ def linear_program1(lines, line_no, radius, opt_x, opt_y, direction_opt):
     return True, ppx + t * ddx, ppy + t * ddy
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def linear_program2(lines, n_lines, radius, opt_x, opt_y, direction_opt):
     """Solve the 2-D program over lines ``0..n_lines-1`` and the speed circle (RVO2's LP2).
 

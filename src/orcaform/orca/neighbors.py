@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..config import KERNEL_FLAGS
+from ..config import INLINE_FLAGS, KERNEL_FLAGS
 
 __all__ = [
     "Grid", "build_grid", "build_grid_into", "choose_cell_size", "grid_work_size",
@@ -169,7 +169,7 @@ def _occupancy(positions, stride, x0, y0, inv_h, keys, counts):
     return (q_sample - 1.0 + p) / p
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def _bounding_box(positions):
     """``(x_min, x_max, y_min, y_max)`` of ``positions`` (n >= 1, (n, 2))."""
     x0 = positions[0, 0]
@@ -329,7 +329,7 @@ def build_grid(positions, h):
     )
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def build_grid_into(positions, h, iwork, fwork):
     """:func:`build_grid` with all arrays carved out of caller-owned workspace.
 
@@ -385,7 +385,7 @@ def build_grid_into(positions, h, iwork, fwork):
     return order, sx, sy, scx, scy, cell_start, params, iparams, table
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def _sort_dense(cx, cy, nx, ny, order, work):
     """Counting sort of the agents by row-major cell index into ``order``; returns
     ``cell_start`` (a view into ``work``)."""
@@ -634,7 +634,7 @@ def query_neighbors_range(
     )
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def _query_slots(
     v0, v1, visit, snd, skm, k_cap, order, sx, sy, scx, scy, cell_start, params, iparams,
     table, nbr_slot, nbr_dsq, counts,
