@@ -74,6 +74,7 @@ __all__ = [
     "PositionSampler",
     "RunCase",
     "SweepOutcome",
+    "batch_size",
     "SweepSpec",
     "cli_sweep",
     "default_runner",
@@ -127,6 +128,27 @@ class SweepOutcome:
         return self.n_ran / self.elapsed if self.elapsed > 0 else float("nan")
 
 
+#: Largest default batch (cases per Dask task).
+MAX_BATCH = 50
+#: The default batching aims at this many batches per worker (load balance, progress).
+BATCHES_PER_WORKER = 8
+
+
+def batch_size(n_cases: int, workers: int) -> int:
+    """Default cases per Dask task: ``n_cases / (BATCHES_PER_WORKER * workers)``, between 1
+    and :data:`MAX_BATCH`.
+
+    A task costs Dask a few milliseconds (scheduling, serialising the cases and rows), as much
+    as a whole small run; batching pays it once per batch.  Eight batches per worker keep the
+    workers evenly loaded to the end and the progress bar moving.
+
+    >>> batch_size(12, 2), batch_size(800, 2), batch_size(2000, 2)
+    (1, 50, 50)
+    """
+    per = n_cases // (BATCHES_PER_WORKER * max(workers, 1))
+    return max(1, min(MAX_BATCH, per))
+
+
 def run_sweep(
     spec: SweepSpec | str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -136,7 +158,7 @@ def run_sweep(
     runner: Runner = default_runner,
     warm_up: WarmUp | None = None,
     progress: bool = False,
-    chunk_size: int = 1,
+    chunk_size: int | None = None,
     flush_every: int = 50,
     flush_seconds: float = 1.0,
     retry_errors: bool = False,
@@ -164,8 +186,11 @@ def run_sweep(
         Default: :class:`default_warm_up` when ``runner`` is :func:`default_runner`, else none.
     progress : bool
         Show a tqdm bar on stderr (only if stderr is a terminal).
-    chunk_size : int
-        Cases per Dask task (raise it for very short runs).
+    chunk_size : int, optional
+        Cases per Dask task (a batch).  Default: :func:`batch_size` -- one task per case for
+        small sweeps, batches of up to 50 cases for large ones, so that Dask's per-task cost
+        is paid once per batch.  Rows are the same whatever the batching (a case that kills
+        its worker still gets its own error row); finished rows are persisted per batch.
     flush_every, flush_seconds : int, float
         Persist finished rows after this many rows or seconds, whichever comes first.
     retry_errors : bool
@@ -190,7 +215,7 @@ def run_sweep(
         spec = load_sweep(spec)
     if not (isinstance(workers, int) and workers >= 0):
         raise ScenarioError(f"workers: expected an integer >= 0, got {workers!r}", key="workers")
-    if not (isinstance(chunk_size, int) and chunk_size >= 1):
+    if chunk_size is not None and not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ScenarioError(
             f"chunk_size: expected an integer >= 1, got {chunk_size!r}", key="chunk_size"
         )
@@ -206,7 +231,8 @@ def run_sweep(
 
     elapsed = 0.0
     if todo:
-        chunks = [todo[i : i + chunk_size] for i in range(0, len(todo), chunk_size)]
+        size = chunk_size or batch_size(len(todo), workers)
+        chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
         engine: Any = (
             _SerialEngine(warm_up)
             if workers == 0 and not scheduler

@@ -272,22 +272,37 @@ class _DaskEngine:
                 logger.setLevel(level)
 
     def rows(self, chunks: list[list[RunCase]], runner: Runner) -> Iterator[dict[str, Any]]:
+        """Rows of all the cases, as their batches finish.
+
+        A batch is one Dask task.  A batch of several cases that fails as a whole (a case
+        killed its worker: ``KilledWorker``) is split into one task per case, so that only
+        the case that kills its worker gets the error row, exactly as with batches of one.
+        """
         from distributed import as_completed
 
-        futures = [
-            self.client.submit(
-                _execute_chunk, chunk, runner, key=f"orcaform-run-{chunk[0].run_id}", pure=False
-            )
-            for chunk in chunks
-        ]
+        def submit(chunk: list[RunCase]) -> Any:
+            kind = "run" if len(chunk) == 1 else "batch"
+            return self.client.submit(_execute_chunk, chunk, runner,
+                                      key=f"orcaform-{kind}-{chunk[0].run_id}", pure=False)
+
+        futures = [submit(chunk) for chunk in chunks]
         by_key = {f.key: chunk for f, chunk in zip(futures, chunks)}
-        for fut in as_completed(futures):
+        pending = as_completed(futures)
+        for fut in pending:
+            chunk = by_key.pop(fut.key)
             try:
                 rows = fut.result()
             except Exception as exc:  # e.g. KilledWorker: the task killed its workers
+                fut.release()
+                if len(chunk) > 1:
+                    for case in chunk:
+                        single = submit([case])
+                        by_key[single.key] = [case]
+                        pending.add(single)
+                    continue
                 err = _error_text(exc)
                 rows = []
-                for case in by_key[fut.key]:
+                for case in chunk:
                     row = {**case.params, "seed": case.seed, "wall_time": float("nan"),
                            "error": err, "grid_index": case.grid_index, "run_id": case.run_id}
                     rows.append(row)
