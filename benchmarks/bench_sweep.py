@@ -1,6 +1,15 @@
 """Sweep throughput: runs per second with 0 (in-process), 1 and 2 Dask workers.
 
     python benchmarks/bench_sweep.py [--runs 40] [--workers 0 1 2] [--json out.json]
+    python benchmarks/bench_sweep.py --end-to-end 500 [--peer-runs 20]
+
+``--end-to-end R``: the shipped ``paper-1-horizons`` sweep with ``runs = R`` (4 horizons, so
+4R runs) through ``python -m orcaform sweep FILE --workers 2 --no-progress``, timed from the
+command's start to its exit (interpreter start, imports, Dask cluster, warm-up, runs, results,
+summary and plots), against the peer of ``bench_small_run.py`` -- a plain pyrvo + numpy loop
+of the same method -- run in this process on the first ``--peer-runs`` cases of the same sweep
+(their random starts and horizons), before and after the sweep; reported: both runs/s and
+their ratio.
 
 Runs the same sweep (paper-1, 200 s = 4000 steps per run, random starts in a 30 m box, the
 Table 1 time horizon) once per worker count, each into a fresh folder, and reports the
@@ -42,6 +51,55 @@ def fresh_process_run_seconds() -> float:
     return time.perf_counter() - t0
 
 
+def peer_runs_per_second(cases) -> float:
+    """Runs/s of the pyrvo + numpy loop (bench_small_run.py) on these sweep cases."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_small_run import pyrvo_numpy_run
+    from orcaform.scenario import load_scenario
+
+    scenarios = [load_scenario(c.base, dict(c.overrides)) for c in cases]
+    pyrvo_numpy_run(scenarios[0])  # warm-up
+    t0 = time.perf_counter()
+    for sc in scenarios:
+        pyrvo_numpy_run(sc)
+    return len(scenarios) / (time.perf_counter() - t0)
+
+
+def end_to_end(runs: int, peer_runs: int) -> dict:
+    from importlib import resources
+
+    from orcaform.sweep import load_sweep, plan_sweep
+
+    shipped = Path(str(resources.files("orcaform") / "sweeps" / "paper-1-horizons.toml"))
+    text = shipped.read_text().replace("runs = 200", f"runs = {runs}")
+    assert f"runs = {runs}" in text
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "paper-1-horizons.toml"
+        path.write_text(text)
+        cases = plan_sweep(load_sweep(path))
+        # every horizon in the peer sample, as in the sweep
+        sample = [cases[(i % 4) * runs + i // 4] for i in range(min(peer_runs, len(cases)))]
+        load0 = os.getloadavg()
+        peer_before = peer_runs_per_second(sample)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "orcaform", "sweep", str(path), "--workers", "2",
+                        "--out", str(Path(tmp) / "out"), "--no-progress"], check=True,
+                       stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        peer_after = peer_runs_per_second(sample)
+    ours = len(cases) / wall
+    peer = (peer_before + peer_after) / 2
+    out = {"runs": len(cases), "wall_seconds": wall, "runs_per_second": ours,
+           "peer_runs_per_second_before": peer_before, "peer_runs_per_second_after": peer_after,
+           "ratio": ours / peer, "loadavg_before": load0, "loadavg_after": os.getloadavg()}
+    print(f"orcaform sweep, {len(cases)} paper-1 runs on 2 workers, end to end: {wall:.1f} s = "
+          f"{ours:.1f} runs/s")
+    print(f"pyrvo + numpy loop, one process: {peer_before:.2f} runs/s before, {peer_after:.2f} "
+          f"after ({len(sample)} runs each)")
+    print(f"ratio: {ours / peer:.1f}x; load average {load0} before, {out['loadavg_after']} after")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", type=int, default=40, help="runs per measurement (default 40)")
@@ -50,7 +108,16 @@ def main() -> None:
                     help="measure each worker count this many times, interleaved (1 2 1 2 ...), "
                     "and report the median: other load on the machine then biases no count")
     ap.add_argument("--json", type=Path, help="also write the numbers here")
+    ap.add_argument("--end-to-end", type=int, metavar="R", default=None,
+                    help="time `orcaform sweep` of paper-1-horizons with runs = R (4R runs) "
+                    "against the pyrvo + numpy loop instead")
+    ap.add_argument("--peer-runs", type=int, default=20)
     args = ap.parse_args()
+    if args.end_to_end:
+        result = end_to_end(args.end_to_end, args.peer_runs)
+        if args.json:
+            args.json.write_text(json.dumps(result, indent=2) + "\n")
+        return
 
     spec = parse_sweep({**SWEEP, "runs": args.runs}, name="bench")
     results = {"runs": args.runs, "cpu_count": os.cpu_count(), "loadavg_before": os.getloadavg()}

@@ -581,3 +581,42 @@ def test_rows_are_persisted_in_batches_and_compacted_at_the_end(reference, tmp_p
     parts = sorted((out / "parts").glob("part-*.parquet"))
     assert [len(pd.read_parquet(p)) for p in parts] == [12]
     assert json.loads((out / "sweep.json").read_text())["runs"] == 6
+
+
+# ---------------------------------------------------------------------------- batches
+
+
+def test_batch_size_default():
+    from orcaform.sweep import MAX_BATCH, batch_size
+
+    assert batch_size(12, 2) == 1  # small sweeps: one case per task, as before
+    assert batch_size(160, 2) == 10
+    assert batch_size(2000, 2) == MAX_BATCH
+    assert batch_size(5, 0) == 1
+
+
+def test_batches_give_the_same_table(reference, tmp_path, log_dir):
+    # 4 cases per task on 2 workers: same rows as one case per task in this process.
+    spec, ref = reference
+    outcome = run_sweep(spec, tmp_path / "out", workers=2, runner=fake_runner,
+                        warm_up=fake_warm_up, plots=False, chunk_size=4)
+    pd.testing.assert_frame_equal(stable(outcome.table), stable(ref.table))
+
+
+def test_a_killing_case_in_a_batch_fails_alone(reference, tmp_path, log_dir):
+    # Both batches of 6 hold a seed-1 case, which kills its worker: as a whole each batch
+    # would be 6 KilledWorker rows.  Split into one task per case, only the seed-1 cases (and
+    # at most a case that shared the dying worker, as with batches of one: see
+    # test_a_run_that_keeps_killing_workers_is_recorded) get the error.
+    import dask
+
+    spec, ref = reference
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        outcome = run_sweep(spec, tmp_path / "out", workers=2, runner=kill_always_runner,
+                            plots=False, chunk_size=6)
+    table = outcome.table
+    assert len(table) == 12 and table["run_id"].is_unique
+    assert table.loc[table["seed"] == 1, "error"].str.startswith("KilledWorker").all()
+    good = table["error"].isna().to_numpy()
+    assert good.sum() >= 7
+    assert stable(table)[good].equals(stable(ref.table)[good])
