@@ -164,6 +164,27 @@ class _WorkerSetup:
             self.warm_up()
 
 
+class _Background:
+    """Run ``fn()`` in a daemon thread; :meth:`join` waits and re-raises its exception."""
+
+    def __init__(self, fn: Callable[[], Any]):
+        self._error: BaseException | None = None
+
+        def target() -> None:
+            try:
+                fn()
+            except BaseException as exc:  # handed to join()
+                self._error = exc
+
+        self._thread = threading.Thread(target=target, name="orcaform-warm-up", daemon=True)
+        self._thread.start()
+
+    def join(self) -> None:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+
 class _SerialEngine:
     """Runs cases one by one in this process (``workers=0``): for debugging and profiling."""
 
@@ -226,9 +247,12 @@ class _DaskEngine:
             if self.scheduler:
                 self.client = Client(self.scheduler, timeout=self.timeout)
             else:
+                warming = None
                 if self.warm_up is not None:
-                    # fills numba's on-disk cache once, so the workers load instead of compile
-                    self.warm_up()
+                    # Fills numba's on-disk cache once, so the workers load instead of
+                    # compile.  It runs while the worker processes start (they only import
+                    # until their setup callback is registered below, after it has finished).
+                    warming = _Background(self.warm_up)
                 # Ctrl-C in a terminal reaches the whole process group; the workers ignore it
                 # (the disposition is inherited by the spawned processes) and this process
                 # shuts them down, instead of every worker printing a traceback.
@@ -244,6 +268,8 @@ class _DaskEngine:
                         env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
                     )
                 self.client = Client(self.cluster, timeout=self.timeout)
+                if warming is not None:
+                    warming.join()
             if self.cluster is not None:
                 # runs now on every worker, and on any worker that joins later (a restarted one)
                 self.client.register_worker_callbacks(setup=_WorkerSetup(self.warm_up, True))
