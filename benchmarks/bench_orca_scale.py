@@ -4,7 +4,8 @@ The dense crossing scene of ``bench_orca.py`` (``crowd``: a jittered square latt
 radii, every agent walking to its mirror point; about 20 agents within the neighbour distance,
 10 used).  For each crowd size, orcaform's ``compute_velocities`` (validation included) and
 pyrvo's ``do_step`` (RVO2, float32 C++, single-threaded) step the same scene, each on its own
-trajectory, in alternating blocks, so that a changing machine load hits both alike.  Reported:
+trajectory, in alternating blocks, so that a changing machine load hits both alike, timed by
+this process's CPU time (both run on its one thread; ``--wall`` for the wall clock).  Reported:
 millions of agent-steps per second, the ratio to pyrvo, orcaform's throughput relative to
 100 000 agents, and the memory orcaform allocates per agent (peak of the first call, traced by
 ``tracemalloc``: the workspace, the broadcast parameters and the result; not the caller's
@@ -29,15 +30,20 @@ import numpy as np
 from bench_orca import make_scene, pref_velocities
 from orcaform.orca import compute_velocities
 
+# Both engines run on this process's one thread, so its CPU time is the time they computed,
+# whatever else the machine's cores were doing (on a shared machine the wall clock measures
+# the load as much as the code).  Both clocks are reported.
+CLOCK = time.process_time
+
 
 def orcaform_steps(pos, vel, goal, p, steps):
     """Time ``steps`` consecutive calls; returns (seconds, positions, velocities)."""
     t = 0.0
     for _ in range(steps):
         pref = pref_velocities(pos, goal, p["max_speed"])
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         vel = compute_velocities(pos, vel, pref, **p)
-        t += time.perf_counter() - t0
+        t += CLOCK() - t0
         pos = pos + vel * p["time_step"]
     return t, pos, vel
 
@@ -51,9 +57,9 @@ def pyrvo_steps(sim, n, goal, p, steps):
         rvo_pref = pref_velocities(rvo_pos, goal, p["max_speed"])
         for i in range(n):
             sim.set_agent_pref_velocity(i, (float(rvo_pref[i, 0]), float(rvo_pref[i, 1])))
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         sim.do_step()
-        t += time.perf_counter() - t0
+        t += CLOCK() - t0
     return t
 
 
@@ -65,16 +71,22 @@ def main(argv=None) -> int:
                     help="orcaform agent-steps per size (default 4e6; at least 3 steps)")
     ap.add_argument("--rounds", type=int, default=2,
                     help="alternating blocks per engine and size (default 2)")
+    ap.add_argument("--wall", action="store_true",
+                    help="time with the wall clock instead of this process's CPU time")
     ap.add_argument("--no-pyrvo-above", type=int, default=None,
                     help="skip pyrvo for larger crowds (it takes ~3 s per step at 1M)")
     args = ap.parse_args(argv)
+    global CLOCK
+    if args.wall:
+        CLOCK = time.perf_counter
     numba.set_num_threads(1)
     import pyrvo
 
     # Load the compiled drivers from numba's cache (or compile them) before anything is traced.
     pos, goal, p = make_scene("crowd", 2048)
     compute_velocities(pos, pos * 0.0, -pos, **p)
-    print(f"load average before: {os.getloadavg()}")
+    print(f"load average before: {os.getloadavg()}; clock: "
+          f"{'wall' if args.wall else 'CPU time of this process'}")
     print("| n | steps (orcaform / pyrvo) | pyrvo M agent-steps/s | orcaform M agent-steps/s "
           "| ratio | orcaform vs 100k | orcaform bytes/agent |")
     print("|---|---|---|---|---|---|---|")
