@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 import tomllib
@@ -94,6 +95,9 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario", metavar="SCENARIO")
     c.add_argument("--dt", type=float, metavar="S", help="check this time step instead")
     c.add_argument("--json", action="store_true", help="print the report as JSON")
+    c.add_argument("--max-accel", type=float, metavar="A", help="report the initial-error "
+                   "region in which the formation input never exceeds A m/s^2 (default: the "
+                   "scenario's agents.max_accel, if any)")
     c.set_defaults(handler=_cmd_check)
 
     ls = sub.add_parser("list", help="name the built-in scenarios")
@@ -149,11 +153,24 @@ def _cmd_check(args: argparse.Namespace) -> int:
             "check; `orcaform check` needs a scenario with [graph] and [control]"
         )
     report = stability_report(sc.topology(), sc.k1, sc.k2, sc.dt)
+    sat: dict[str, Any] = {}
+    if report.ok and (args.max_accel is not None or sc.agents.max_accel is not None):
+        from .second_order import saturation_check
+
+        if args.max_accel is not None and not (math.isfinite(args.max_accel)
+                                               and args.max_accel > 0):
+            raise OrcaformError(f"--max-accel {args.max_accel:g}: expected a number > 0")
+        sat = saturation_check(sc, args.max_accel)
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2))
+        print(json.dumps({**report.to_dict(), **({"saturation": sat} if sat else {})},
+                         indent=2))
     else:
         print(f"{sc.name}:")
         print(report.format())
+        if sat:
+            from .second_order import format_saturation_check
+
+            print(format_saturation_check(sat))
     return 0 if report.ok else 1
 
 
@@ -298,6 +315,16 @@ def format_summary(m: dict[str, Any]) -> str:
     else:
         dl = "no"
     rows.append(("deadlock", dl))
+    res = m.get("deadlock_resolution")
+    if res is not None:
+        if res["episodes"]:
+            mech = ", ".join(f"{k} {v}" for k, v in sorted(res["by_mechanism"].items()))
+            txt = (f"{res['episodes']} jam episodes of {len(res['agents'])} agents from "
+                   f"t = {res['first_time']:g} s ({mech}), {res['cleared']} cleared, "
+                   f"steering in {res['active_steps']} steps")  # fmt: skip
+        else:
+            txt = "on, no jam detected"
+        rows.append(("jam resolution", txt))
     head = (f"{m['scenario']}: {m['n_agents']} agents, {m['n_steps']} steps of {m['dt']:g} s, "
             f"{ca}, wall time {m['wall_time']:.2f} s")  # fmt: skip
     width = max(len(k) for k, _ in rows)

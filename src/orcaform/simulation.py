@@ -139,6 +139,9 @@ class SimulationResult:
         Whether ORCA was on.
     change_times : ndarray, shape (c,)
         Times (s) at which the formation changed.
+    deadlock_log : dict or None
+        What the jam resolver did (:meth:`orcaform.deadlock.JamResolver.summary`); ``None``
+        when it was off.
     saturated : ndarray, shape (n_steps,), int64, or None
         With ``agents.max_accel``: how many agents' formation input ``u`` was clipped to
         ``max_accel`` in each step (None without a limit).
@@ -159,6 +162,7 @@ class SimulationResult:
     collision_avoidance: bool
     change_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wall_time: float = 0.0
+    deadlock_log: dict[str, Any] | None = None
     saturated: np.ndarray | None = None
     avoidance_method: str = "orca"
 
@@ -322,6 +326,46 @@ def orca3d_obstacles(solids: tuple[Any, ...]) -> Any:
                        boxes=np.array(boxes).reshape(-1, 6))  # fmt: skip
 
 
+_ZERO2 = np.zeros(2)
+
+
+def _assign_slots(plan: Any, phase: int, relative_positions: np.ndarray) -> Any:
+    """``plan`` with the offsets of ``phase`` re-assigned to the followers optimally
+    (``[formation] assignment = "optimal"``, :func:`orcaform.formation.optimal_assignment`)."""
+    import dataclasses
+
+    from .formation import optimal_assignment
+
+    offsets = list(plan.offsets)
+    offsets[phase] = optimal_assignment(relative_positions, offsets[phase])
+    return dataclasses.replace(plan, offsets=tuple(offsets))
+
+
+def _jam_kernel_args(jam: Any, sc: Scenario, pref_speed: np.ndarray | None) -> tuple:
+    """The ``jam`` argument of :func:`orcaform.loop.run_steps` (the same detour speeds as the
+    Python loop: ``max_speed`` and ``1 / hold`` in a formation, the preferred speed toward
+    goals)."""
+    from .deadlock import JamResolver
+
+    on = jam is not None
+    r = jam if on else JamResolver(sc.n_agents, sc.dt)
+    if pref_speed is None:
+        speed, rate = sc.agents.max_speed, 1.0 / r.params.hold
+    else:
+        speed, rate = pref_speed, np.inf
+    return (on, r.kernel_state(), r.kernel_params(),
+            np.ascontiguousarray(speed, dtype=np.float64), float(rate))  # fmt: skip
+
+
+def _jam_resolver(scenario: Scenario) -> Any:
+    """The scenario's :class:`~orcaform.deadlock.JamResolver`, or None when it is off."""
+    if scenario.deadlock != "resolve" or not scenario.collision_avoidance or scenario.dim != 2:
+        return None  # (the detour turns in the plane: 3-D runs are not resolved)
+    from .deadlock import JamResolver
+
+    return JamResolver(scenario.n_agents, scenario.dt, seed=scenario.seed)
+
+
 #: A run whose arrays would need more than this many bytes is refused up front (a clear error
 #: instead of a MemoryError after minutes of work).
 MAX_RUN_BYTES = 8 * 2**30
@@ -372,7 +416,8 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
       composed into the compiled loop);
     * ``collision_avoidance.method = "avo"``, ``agents.max_accel`` (saturation of ``u``),
       ``agents.goal_rule = "circle"`` and blended formation transitions
-      (:mod:`orcaform.second_order`: not yet composed into the compiled loop);
+      (:mod:`orcaform.second_order`: not yet composed into the compiled loop), and
+      ``formation.assignment = "optimal"`` (scipy, once per change);
     * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
       exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
     """
@@ -385,6 +430,8 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
         return "agents.max_accel (input saturation) is not compiled yet"
     if sc.agents.goal_rule != "arrive":
         return f"agents.goal_rule = {sc.agents.goal_rule!r} is not compiled yet"
+    if sc.formation is not None and sc.formation.assignment != "fixed":
+        return "formation.assignment = 'optimal' is not compiled yet"
     if sc.formation is not None and any(t > 0.0 for t in (sc.formation.transitions or ())):
         return "formation transitions (blended offset changes) are not compiled yet"
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
@@ -479,10 +526,16 @@ class Simulation:
 
         max_accel = a.max_accel
         saturated = np.zeros(n_steps + 1, dtype=np.int64) if max_accel is not None else None
+        jam = _jam_resolver(sc)  # None unless [collision_avoidance] deadlock = "resolve"
 
-        def preferred(k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        def preferred(k: int, p: np.ndarray, v: np.ndarray, final: bool = False) -> np.ndarray:
+            nonlocal plan
             if sc.is_formation:
-                h, hd, hdd = plan.at(phase_of_step[k], times_all[k])
+                ph = phase_of_step[k]
+                new_phase = k > 0 and ph != phase_of_step[k - 1]
+                if new_phase and sc.formation.assignment == "optimal" and not final:
+                    plan = _assign_slots(plan, ph, p - lp_all[k])
+                h, hd, hdd = plan.at(ph, times_all[k])
                 if hd is None:
                     u = controller.acceleration(p, v, h, lp_all[k], lv_all[k], la_all[k])
                 else:
@@ -493,9 +546,17 @@ class Simulation:
                 if max_accel is not None:
                     saturated[k] = saturate(u, max_accel, u)
                 vp = v + u * dt
+                if jam is not None and not final:
+                    err = p - lp_all[k] - h
+                    if jam.update(k, err, reset=new_phase).any():
+                        jam.steer(vp, err, lv_all[k], a.max_speed, 1.0 / jam.params.hold, dt)
             else:
                 vp = (goal_velocities(p, a.goals, pref_speed, dt) if a.goal_rule == "arrive"
                       else circle_goal_velocities(p, a.goals, pref_speed))
+                if jam is not None and not final:
+                    err = p - a.goals
+                    if jam.update(k, err).any():
+                        jam.steer(vp, err, _ZERO2, pref_speed, np.inf, dt)
             if a.pref_noise > 0.0 and d == 2:
                 # RVO2 Blocks.cc: uniform direction, uniform magnitude in [0, pref_noise).
                 draw = rng.random((n, 2))
@@ -554,6 +615,7 @@ class Simulation:
             else:
                 noise = np.zeros((0, n, 2))
             solver_args = orca.kernel_args() if orca is not None else _no_solver_args()
+            jam_args = _jam_kernel_args(jam, sc, pref_speed if not sc.is_formation else None)
             p = np.ascontiguousarray(a.positions, dtype=np.float64).copy()
             v = np.ascontiguousarray(a.velocities, dtype=np.float64).copy()
             row = 0
@@ -564,7 +626,7 @@ class Simulation:
                     k0, k1, n_steps, row, sc.is_formation, ctl_args, offsets_all,
                     phase_of_step, lp_all, lv_all, la, goals, speed_goal, noise,
                     np.ascontiguousarray(a.max_speed, dtype=np.float64), float(dt),
-                    orca is not None, solver_args, rec, p, v, pos, vel, pref,
+                    orca is not None, solver_args, rec, p, v, pos, vel, pref, jam_args,
                 )
                 if bar is not None:
                     bar.update(k1 - k0)
@@ -584,7 +646,7 @@ class Simulation:
                 p = p + v_new * dt
                 if bar is not None and (k + 1) % 100 == 0:
                     bar.update(100)
-            pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v)
+            pos[row], vel[row], pref[row] = p, v, preferred(n_steps, p, v, final=True)
             if bar is not None:
                 bar.update(n_steps - bar.n)
                 bar.close()
@@ -611,6 +673,7 @@ class Simulation:
             wall_time=_time.perf_counter() - t_start,
             saturated=saturated[:n_steps] if saturated is not None else None,
             avoidance_method=sc.avoidance_method,
+            deadlock_log=None if jam is None else jam.summary(dt),
         )
 
 
