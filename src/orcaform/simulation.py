@@ -650,10 +650,13 @@ class Simulation:
 
         offsets = np.stack(phase_offsets)[phase_of_step[rec]]
         if sc.is_formation and any(t > 0.0 for t in plan.transitions):
-            # (Inside a blend the offsets in force are not a phase's; outside, plan.at gives
-            # the phase's offsets, which is what the stack holds: skip 4000 calls per run.)
+            # (Inside a blend the offsets in force are not a phase's.)
             for r, k in enumerate(rec):
                 offsets[r] = plan.at(phase_of_step[k], times_all[k])[0]
+        elif sc.is_formation:
+            # Without blends plan.at gives the phase's offsets (as re-assigned during the run
+            # with formation.assignment = "optimal"): one index instead of a call per row.
+            offsets = np.stack(plan.offsets)[phase_of_step[rec]]
         return SimulationResult(
             scenario=sc,
             time=times_all[rec],
