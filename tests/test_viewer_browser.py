@@ -2,8 +2,11 @@
 
 Playwright is in the test extra; its own browser downloads are never used: the tests launch
 the system Chromium through ``executable_path`` (``$ORCAFORM_CHROMIUM``, else ``chromium`` on
-the PATH; ``.ci/run`` installs it).  A missing Chromium or Playwright FAILS these tests, it
-does not skip them: the viewer is only tested when a browser really drew it.
+the PATH; ``.ci/run`` installs it).  In CI (``CI`` set, as ``.ci/run`` runs) a missing
+Chromium or Playwright FAILS these tests: the viewer is only tested when a browser really drew
+it.  On a user's machine without Debian's chromium (the README's Quick start installs only
+Python packages) they are skipped with that reason instead, so that the Quick start's test
+command stays green on a fresh machine.
 
 For paper-1 and paper-2 (full runs, through ``orcaform run --html``): no console or page
 errors, no request leaves ``file://``, the slider and its label, play/pause, and at the closest
@@ -40,12 +43,19 @@ OBSTACLE_RGB = [0xB0, 0xBE, 0xC5]  # viewer.js fills obstacles with #b0bec5
 OVERLAP_RGB = [0xD5, 0x00, 0x00]  # and rims overlapping agents with #d50000
 
 
+def _missing(reason: str) -> None:
+    """Fail in CI (which installs the browser), skip elsewhere with the reason."""
+    if os.environ.get("CI"):
+        pytest.fail(reason)
+    pytest.skip(reason + " (these browser tests fail instead of skipping when CI is set)")
+
+
 def chromium_path() -> str:
-    """The system Chromium; fail (never skip) when there is none."""
+    """The system Chromium; a failure in CI, a skip elsewhere when there is none."""
     path = os.environ.get("ORCAFORM_CHROMIUM") or shutil.which("chromium")
     if not path or not Path(path).exists():
-        pytest.fail("no Chromium: install Debian's chromium (apt-get install -y chromium, as "
-                    ".ci/run does) or set ORCAFORM_CHROMIUM to its path")  # fmt: skip
+        _missing("no Chromium: install Debian's chromium (apt-get install -y chromium, as "
+                 ".ci/run does) or set ORCAFORM_CHROMIUM to its path")  # fmt: skip
     return path
 
 
@@ -54,7 +64,7 @@ def browser() -> Iterator[object]:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:  # pragma: no cover - CI installs the test extra
-        pytest.fail("playwright is missing: pip install -e '.[test]'")
+        _missing("playwright is missing: pip install -e '.[test]'")
     exe = chromium_path()
     pw = sync_playwright().start()
     # launch() gives every browser a fresh temporary profile of its own (--user-data-dir)
@@ -123,16 +133,20 @@ class Page:
         self.context.close()
 
 
-def _run_dir(tmp_path_factory, name: str) -> Path:
+def _run_dir(tmp_path_factory, name: str, *extra: str) -> Path:
     out = tmp_path_factory.mktemp(name)
-    assert main(["run", name, "--out", str(out), "--html", "--no-figures", "--no-progress"]) == 0
+    assert main(["run", name, "--out", str(out), "--html", "--no-figures", "--no-progress",
+                 *extra]) == 0
     return out
 
 
 @pytest.fixture(scope="module", params=["paper-1", "paper-2"])
 def paper(request, tmp_path_factory, browser):
     """(run folder, metrics, trajectory, open page) of a full paper run."""
-    out = _run_dir(tmp_path_factory, request.param)
+    # The drawing checks were written against the plain ORCA runs (their closest approaches:
+    # two discs touching, nothing else within a few pixels); the safety layer changes
+    # paper-2's closest approach (a third agent 8.6 cm away), so these runs keep it off.
+    out = _run_dir(tmp_path_factory, request.param, "--no-safety")
     metrics = json.loads((out / "metrics.json").read_text())
     with np.load(out / "trajectory.npz") as z:
         traj = {k: z[k] for k in ("time", "positions", "velocities", "leader_position",
@@ -349,7 +363,10 @@ def test_directed_graph_edges_get_arrowheads(tmp_path, browser):
 def test_decimated_250_agent_run_says_so(tmp_path_factory, browser):
     """The 250-agent circle run, squeezed to 5 MB: decimated, with the note on the page."""
     out = tmp_path_factory.mktemp("circle")
-    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress"]) == 0
+    # --no-safety: RVO2's run, whose overlaps give the collision events checked below (with
+    # the safety layer the circle has none)
+    assert main(["run", "circle", "--out", str(out), "--no-figures", "--no-progress",
+                 "--no-safety"]) == 0
     from orcaform.viewer import write_viewer
 
     html = write_viewer(out, out / "small.html", max_bytes=5_000_000)

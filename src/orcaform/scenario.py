@@ -209,6 +209,9 @@ class Scenario:
     avoidance_method : str
         ``"orca"``, ``"avo"`` or ``"none"`` (``collision_avoidance`` is False exactly for
         ``"none"``).
+    safety : bool
+        ``[collision_avoidance] safety``: the no-overlap safety layer after the avoidance step
+        (:mod:`orcaform.safety`; default True).  Only acts when ``collision_avoidance`` is on.
     obstacles : tuple of ndarray (k, 2)
         Obstacle polygons (counter-clockwise = solid); 2-D scenarios only (else empty).
     metrics : MetricsSpec
@@ -236,6 +239,7 @@ class Scenario:
     collision_avoidance: bool
     obstacles: tuple[np.ndarray, ...]
     metrics: MetricsSpec
+    safety: bool = True
     deadlock: str = "resolve"
     source: str = "<dict>"
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
@@ -584,9 +588,10 @@ def scenario_from_dict(
         formation = _formation(c, raw["formation"], n)
 
     ca = c.table("collision_avoidance", raw.get("collision_avoidance", {}),
-                 {"enabled", "method", "deadlock"})  # fmt: skip
+                 {"enabled", "method", "deadlock", "safety"})  # fmt: skip
     method = _avoidance_method(c, ca, agents, raw)
     enabled = method != "none"
+    safety = c.boolean("collision_avoidance.safety", ca.get("safety", True))
     deadlock = ca.get("deadlock", "resolve")
     if deadlock not in DEADLOCK_MODES:
         raise c.fail("collision_avoidance.deadlock", deadlock,
@@ -608,7 +613,8 @@ def scenario_from_dict(
         name=name, description=description, dt=dt, duration=duration, seed=seed,
         record_every=record_every, agents=agents, k1=k1, k2=k2, graph=graph, leader=leader,
         formation=formation, collision_avoidance=enabled, obstacles=obstacles, metrics=metrics,
-        deadlock=deadlock, source=source, raw=raw, avoidance_method=method, solids=solids,
+        safety=safety, deadlock=deadlock, source=source, raw=raw, avoidance_method=method,
+        solids=solids,
     )  # fmt: skip
     if graph is not None:
         _check_graph(graph, n, source, require_spanning_tree=strict)
