@@ -1,9 +1,8 @@
 """The compiled hybrid loop (orcaform.loop) against the Python loop of Simulation.run.
 
 Both loops do the same floating-point operations in the same order, so every recorded array
-must be bit-identical (``np.array_equal``, no tolerance).  The safety layer
-(``collision_avoidance.safety``, on by default) is not compiled yet: the compiled loop is
-checked with it off (``OFF``), and a run with it on falls back to the Python loop.
+must be bit-identical (``np.array_equal``, no tolerance), the safety layer's per-step records
+included (``collision_avoidance.safety``, on by default, is composed into the compiled loop).
 """
 
 from __future__ import annotations
@@ -16,10 +15,11 @@ from orcaform.errors import InputError
 from orcaform.scenario import list_scenarios, load_scenario
 from orcaform.simulation import Simulation, compiled_loop_support
 
-OFF = {"collision_avoidance.safety": False}
+OFF: dict = {}  # (the safety layer is compiled too: defaults)
 
 FIELDS = ("time", "step", "positions", "velocities", "pref_velocities", "leader_position",
-          "leader_velocity", "offsets", "radius", "change_times")
+          "leader_velocity", "offsets", "radius", "change_times", "safety_acted",
+          "safety_dv_max", "safety_dv_sum")
 
 
 def assert_same(a, b):
@@ -117,15 +117,14 @@ def test_second_order_configurations_use_the_python_loop(name, overrides, fragme
     assert_same(Simulation(sc).run(), Simulation(sc).run(compiled=False))
 
 
-def test_safety_layer_uses_the_python_loop(monkeypatch):
-    sc = load_scenario("paper-1", {"duration": 2.0})
-    assert "safety" in compiled_loop_support(sc)
-
-    def refuse(*args):
-        raise AssertionError("the compiled loop must not run")
-
-    monkeypatch.setattr(loop, "run_steps", refuse)
-    assert Simulation(sc).run().safety
+def test_safety_layer_runs_compiled_with_the_same_records():
+    # A 0.5 s horizon jams the diagonal swap, agents touch, and the safety layer acts: its
+    # per-step records (count, largest and summed |dv|) must match too.
+    sc = load_scenario("paper-1", {"agents.time_horizon": 0.5})
+    assert sc.safety and compiled_loop_support(sc) is None
+    a, b = Simulation(sc).run(), Simulation(sc).run(compiled=False)
+    assert_same(a, b)
+    assert a.safety and b.safety
 
 
 @pytest.mark.parametrize("name", list_scenarios())

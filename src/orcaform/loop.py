@@ -35,8 +35,42 @@ from .config import KERNEL_FLAGS
 from .deadlock import detour_velocities, jam_step
 from .formation import consensus_serial
 from .orca.api import orca_step
+from .safety import safety_driver
 
-__all__ = ["clamp_speed_into", "goal_velocities_into", "run_steps"]
+__all__ = ["clamp_speed_into", "goal_velocities_into", "pairwise_sum", "run_steps"]
+
+
+@njit(**KERNEL_FLAGS)
+def pairwise_sum(a, n):
+    """``np.sum(a[:n])`` bit for bit: numpy's pairwise summation of a contiguous float64 array
+    (a plain loop below 8 elements, eight accumulators up to 128, halves above)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3 = a[0], a[1], a[2], a[3]
+        r4, r5, r6, r7 = a[4], a[5], a[6], a[7]
+        i = 8
+        while i < n - (n % 8):
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return pairwise_sum(a, n2) + pairwise_sum(a[n2:], n - n2)
 
 
 @njit(**KERNEL_FLAGS)
@@ -124,7 +158,7 @@ def _record(row, p, v, vp, out_pos, out_vel, out_pref):
 @njit(**KERNEL_FLAGS)
 def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase_of_step,
               lp, lv, la, goals, pref_speed, noise, max_speed, dt, avoid, solver_args, rec,
-              p, v, out_pos, out_vel, out_pref, jam):
+              p, v, out_pos, out_vel, out_pref, jam, safety):
     """Steps ``k_start .. k_stop - 1`` of a run, in place; returns the next record row.
 
     Parameters
@@ -152,6 +186,10 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
         State, updated in place.
     out_pos, out_vel, out_pref : (T, n, 2) float64
         Records: state and preferred velocity at each recorded step.
+    safety : tuple
+        ``(on, args, acted, dv_max, dv_sum)``: the safety layer (``args`` from
+        :meth:`~orcaform.safety.SafetyFilter.kernel_args`) after avoidance, and its per-step
+        records (n_steps,) (the arithmetic of Simulation.run's Python loop).
     jam : tuple
         ``(on, state, params, speed, rate)``: the jam resolver (``state``, ``params`` from
         :meth:`~orcaform.deadlock.JamResolver.kernel_state` / ``kernel_params``, updated in
@@ -165,6 +203,10 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
     vl = np.empty(2)
     al = np.empty(2)
     err = np.empty((n, 2))
+    safety_on, sa, acted, dv_max, dv_sum = safety
+    v_safe = np.empty((n, 2))
+    changed = np.zeros(n, dtype=np.bool_)
+    dv = np.empty(n)
     jam_on, jam_state, jam_params, jam_speed, jam_rate = jam
     off = (False, jam_state, jam_params, jam_speed, jam_rate)
     phase = phase_of_step[k_start]
@@ -181,6 +223,25 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
             row += 1
         if avoid:
             orca_step(p, v, vp, solver_args, v_new)
+            if safety_on:
+                safety_driver(p, v, v_new, sa[0], sa[1], sa[2], sa[3], sa[4], sa[5], sa[6],
+                              sa[7], sa[8], True, v_safe, changed, sa[9], sa[10])
+                m = 0
+                for i in range(n):
+                    if changed[i]:
+                        dv[m] = math.hypot(v_safe[i, 0] - v_new[i, 0],
+                                           v_safe[i, 1] - v_new[i, 1])
+                        m += 1
+                if m > 0:
+                    acted[k] = m
+                    top = dv[0]
+                    for j in range(1, m):
+                        top = max(top, dv[j])
+                    dv_max[k] = top
+                    dv_sum[k] = pairwise_sum(dv, m)
+                for i in range(n):
+                    v_new[i, 0] = v_safe[i, 0]
+                    v_new[i, 1] = v_safe[i, 1]
         else:
             for i in range(n):
                 v_new[i, 0] = vp[i, 0]

@@ -925,6 +925,17 @@ class SafetyFilter:
         self._acc = _accel_array(max_accel, self.n)
         self._obstacles = _obstacles(obstacles)
 
+    def kernel_args(self) -> tuple:
+        """``(radius, max_speed, max_accel, time_step, ob_point, ob_next, ob_tree_vertex,
+        ob_tree_left, ob_tree_right, iwork, fwork)``: the validated parameters, the obstacle
+        arrays and a fresh workspace, in the argument order of :func:`safety_driver` (for
+        compiled loops)."""
+        o = self._obstacles
+        return (self._rad, self._speed, self._acc, float(self._dt), o.point, o.next,
+                o.tree_vertex, o.tree_left, o.tree_right,
+                np.empty(int(safety_work_size(self.n)), dtype=np.int64),
+                np.empty((_FROWS, self.n)))
+
     def __call__(self, positions: ArrayLike, velocities: ArrayLike,
                  proposals: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(final (n, 2), changed (n,) bool)`` for this state."""

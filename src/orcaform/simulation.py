@@ -434,6 +434,12 @@ def _no_solver_args() -> tuple:
                               time_horizon_obst=1.0).kernel_args()
 
 
+def _no_safety() -> Any:
+    from .safety import SafetyFilter
+
+    return SafetyFilter(0, time_step=1.0, radius=1.0, max_speed=1.0)
+
+
 def compiled_loop_support(scenario: Scenario) -> str | None:
     """Why the compiled loop (:mod:`orcaform.loop`) cannot run ``scenario``, or None if it can.
 
@@ -446,8 +452,6 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
       ``agents.goal_rule = "circle"`` and blended formation transitions
       (:mod:`orcaform.second_order`: not yet composed into the compiled loop), and
       ``formation.assignment = "optimal"`` (scipy, once per change);
-    * the safety layer (``collision_avoidance.safety``, on by default with avoidance:
-      :mod:`orcaform.safety`, not yet composed into the compiled loop);
     * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
       exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
     """
@@ -467,9 +471,6 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
         return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
                 f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
-    if sc.collision_avoidance and sc.safety:
-        return ("the safety layer (collision_avoidance.safety) is not compiled yet; "
-                "safety = false runs compiled")
     return None
 
 
@@ -653,6 +654,9 @@ class Simulation:
                 noise = np.zeros((0, n, 2))
             solver_args = orca.kernel_args() if orca is not None else _no_solver_args()
             jam_args = _jam_kernel_args(jam, sc, pref_speed if not sc.is_formation else None)
+            safety_args = (safety is not None,
+                           (safety if safety is not None else _no_safety()).kernel_args(),
+                           acted, dv_max, dv_sum)
             p = np.ascontiguousarray(a.positions, dtype=np.float64).copy()
             v = np.ascontiguousarray(a.velocities, dtype=np.float64).copy()
             row = 0
@@ -664,6 +668,7 @@ class Simulation:
                     phase_of_step, lp_all, lv_all, la, goals, speed_goal, noise,
                     np.ascontiguousarray(a.max_speed, dtype=np.float64), float(dt),
                     orca is not None, solver_args, rec, p, v, pos, vel, pref, jam_args,
+                    safety_args,
                 )
                 if bar is not None:
                     bar.update(k1 - k0)
