@@ -7,7 +7,9 @@ One step, from one snapshot of all agents (RVO2's two-phase step):
 2. the preferred velocity is ``v_pref = V + u dt`` (plus the optional tiny random perturbation),
    clamped to each agent's ``max_speed``;
 3. ORCA turns the preferred velocities into collision-free ones, ``v_new`` (with collision
-   avoidance off, ``v_new = v_pref``: pure formation control);
+   avoidance off, ``v_new = v_pref``: pure formation control); the safety layer
+   (:mod:`orcaform.safety`, ``[collision_avoidance] safety``, on by default with avoidance)
+   then alters ``v_new`` only where it would let agents overlap;
 4. every agent is updated: ``V <- v_new``, ``P <- P + v_new dt``.
 
 With avoidance off and speeds below ``max_speed`` this is exactly the linear discrete closed
@@ -147,6 +149,13 @@ class SimulationResult:
         ``max_accel`` in each step (None without a limit).
     avoidance_method : str
         ``"orca"``, ``"avo"`` or ``"none"``.
+    safety : bool
+        Whether the safety layer (:mod:`orcaform.safety`) was on.
+    safety_acted : ndarray, shape (n_steps,), int64
+        Per simulation step (every step, not only the recorded rows): the number of agents
+        whose velocity the safety layer altered (zeros when it was off).
+    safety_dv_max, safety_dv_sum : ndarray, shape (n_steps,)
+        Per step: largest and summed ``|v_final - v_avoidance|`` over the agents (m/s).
     """
 
     scenario: Scenario
@@ -165,6 +174,10 @@ class SimulationResult:
     deadlock_log: dict[str, Any] | None = None
     saturated: np.ndarray | None = None
     avoidance_method: str = "orca"
+    safety: bool = False
+    safety_acted: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    safety_dv_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    safety_dv_sum: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_agents(self) -> int:
@@ -201,6 +214,10 @@ class SimulationResult:
             "change_times": self.change_times,
             "dt": np.float64(self.dt),
             "collision_avoidance": np.bool_(self.collision_avoidance),
+            "safety": np.bool_(self.safety),
+            "safety_acted": self.safety_acted,
+            "safety_dv_max": self.safety_dv_max,
+            "safety_dv_sum": self.safety_dv_sum,
         }
 
     def save(self, path: str | Path) -> Path:
@@ -312,6 +329,19 @@ def _orca3d_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.
     )
 
 
+def _safety_stepper(scenario: Scenario) -> Any:
+    """The safety layer with the scenario's parameters (a :class:`orcaform.safety.SafetyFilter`,
+    second order where ``agents.max_accel`` is set), or None when it is off: ``safety =
+    false``, no collision avoidance at all, or a 3-D run (the layer is planar)."""
+    if not (scenario.collision_avoidance and scenario.safety) or scenario.dim != 2:
+        return None
+    from .safety import SafetyFilter
+
+    a = scenario.agents
+    return SafetyFilter(a.n, time_step=scenario.dt, radius=a.radius, max_speed=a.max_speed,
+                        max_accel=a.max_accel, obstacles=scenario.obstacle_set())
+
+
 def orca3d_obstacles(solids: tuple[Any, ...]) -> Any:
     """The scenario's :mod:`orcaform.solids` as an ``orcaform.orca3d.Obstacles3D`` (``None``
     when there are none)."""
@@ -370,7 +400,8 @@ MAX_RUN_BYTES = 8 * 2**30
 
 def run_memory_estimate(n_agents: int, n_steps: int, record_every: int, dim: int = 2) -> int:
     """Bytes a run holds: per-step leader/time tables plus the recorded ``(T, n, d)`` arrays."""
-    per_step = 8 * (3 + 3 * dim)  # time, step, phase, leader position/velocity/acceleration
+    # time, step, phase, leader position/velocity/acceleration, three safety-layer records
+    per_step = 8 * (6 + 3 * dim)
     rows = n_steps // record_every + 2
     return (n_steps + 1) * per_step + rows * n_agents * dim * 8 * 4
 
@@ -415,6 +446,8 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
       ``agents.goal_rule = "circle"`` and blended formation transitions
       (:mod:`orcaform.second_order`: not yet composed into the compiled loop), and
       ``formation.assignment = "optimal"`` (scipy, once per change);
+    * the safety layer (``collision_avoidance.safety``, on by default with avoidance:
+      :mod:`orcaform.safety`, not yet composed into the compiled loop);
     * ``pref_noise > 0`` when the pre-drawn noise, ``(n_steps + 1) * n * 16`` bytes, would
       exceed :data:`MAX_NOISE_BYTES` (the compiled loop draws it all before the first step).
     """
@@ -434,6 +467,9 @@ def compiled_loop_support(scenario: Scenario) -> str | None:
     if sc.agents.pref_noise > 0.0 and (sc.n_steps + 1) * sc.n_agents * 16 > MAX_NOISE_BYTES:
         return (f"pref_noise > 0 with {sc.n_steps} steps of {sc.n_agents} agents needs more "
                 f"than {MAX_NOISE_BYTES // 2**20} MB of pre-drawn noise")
+    if sc.collision_avoidance and sc.safety:
+        return ("the safety layer (collision_avoidance.safety) is not compiled yet; "
+                "safety = false runs compiled")
     return None
 
 
@@ -573,6 +609,10 @@ class Simulation:
             return clamp_speed(vp, a.max_speed)
 
         orca = _orca_stepper(sc) if sc.collision_avoidance else None
+        safety = _safety_stepper(sc)
+        acted = np.zeros(n_steps, dtype=np.int64)
+        dv_max = np.zeros(n_steps)
+        dv_sum = np.zeros(n_steps)
 
         rec = np.unique(np.concatenate([steps_all[::every], [n_steps]]))
         T = rec.size
@@ -637,6 +677,12 @@ class Simulation:
                     pos[row], vel[row], pref[row] = p, v, vp
                     row += 1
                 v_new = np.asarray(orca(p, v, vp), dtype=np.float64) if orca is not None else vp
+                if safety is not None:
+                    v_safe, changed = safety(p, v, v_new)
+                    if changed.any():
+                        dv = _row_norms(v_safe[changed] - v_new[changed])
+                        acted[k], dv_max[k], dv_sum[k] = changed.sum(), dv.max(), dv.sum()
+                    v_new = v_safe
                 v = v_new
                 p = p + v_new * dt
                 if bar is not None and (k + 1) % 100 == 0:
@@ -667,6 +713,10 @@ class Simulation:
             saturated=saturated[:n_steps] if saturated is not None else None,
             avoidance_method=sc.avoidance_method,
             deadlock_log=None if jam is None else jam.summary(dt),
+            safety=safety is not None,
+            safety_acted=acted,
+            safety_dv_max=dv_max,
+            safety_dv_sum=dv_sum,
         )
 
 
