@@ -289,15 +289,16 @@ def orca_step(positions, velocities, pref_velocities, solver_args, out):
 
 
 # ---------------------------------------------------------------------------- validation
-def _state_array(value: Any, name: str, n: int | None) -> np.ndarray:
+def _state_array(value: Any, name: str, n: int | None, dim: int = 2) -> np.ndarray:
+    """A finite C-contiguous float64 ``(n, dim)`` copy of ``value`` (or an ``InputError``)."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InputError(
-            f"{name} must be a real array of shape (n, 2), got {value!r} ({exc})"
+            f"{name} must be a real array of shape (n, {dim}), got {value!r} ({exc})"
         ) from None
-    if arr.ndim != 2 or arr.shape[1] != 2 or (n is not None and arr.shape[0] != n):
-        want = "(n, 2)" if n is None else f"({n}, 2)"
+    if arr.ndim != 2 or arr.shape[1] != dim or (n is not None and arr.shape[0] != n):
+        want = f"(n, {dim})" if n is None else f"({n}, {dim})"
         raise InputError(f"{name} must have shape {want}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         row = int(np.argwhere(~np.isfinite(arr))[0, 0])

@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 from ..config import KERNEL_FLAGS, PARALLEL_FLAGS
 from ..errors import InputError
 from ..orca.api import _count_array, _param_array, _scalar
+from ..orca.api import _state_array as _state_array_nd
 from .lp import linear_program3, linear_program4
 from .neighbors import build_grid3, choose_cell_size3, query_neighbors3
 from .obstacles import Obstacles3D, obstacle_planes
@@ -170,19 +171,7 @@ _driver_serial = _make_driver(KERNEL_FLAGS)
 
 # ---------------------------------------------------------------------------- validation
 def _state_array(value: Any, name: str, n: int | None) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(
-            f"{name} must be a real array of shape (n, 3), got {value!r} ({exc})"
-        ) from None
-    if arr.ndim != 2 or arr.shape[1] != 3 or (n is not None and arr.shape[0] != n):
-        want = "(n, 3)" if n is None else f"({n}, 3)"
-        raise InputError(f"{name} must have shape {want}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        row = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise InputError(f"{name} must be finite, row {row} is {arr[row].tolist()}")
-    return np.ascontiguousarray(arr)
+    return _state_array_nd(value, name, n, 3)
 
 
 def _prepare_params(n, time_step, radius, max_speed, neighbor_dist, max_neighbors,
