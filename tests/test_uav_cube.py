@@ -50,6 +50,7 @@ def test_uav_cube_avoids_everything_and_re_forms():
     res = _uav_cube()
     m = res.metrics()
     assert res.positions.shape == (4001, 8, 3)
+    assert res.safety  # the default no-overlap layer (orcaform.safety3d) is on in 3-D
     assert m["collisions"] == 0 and m["min_clearance"] >= 0.0  # no overlap at any step
     assert m["obstacle_collisions"] == 0 and m["min_obstacle_clearance"] >= 0.0
     assert not m["deadlock"]

@@ -592,6 +592,13 @@ def scenario_from_dict(
     method = _avoidance_method(c, ca, agents, raw)
     enabled = method != "none"
     safety = c.boolean("collision_avoidance.safety", ca.get("safety", True))
+    if c.dim == 3 and enabled and safety and agents.max_accel is not None:
+        # The 3-D layer is first order (orcaform.safety3d); its second-order rule (brake
+        # futures, docs/safety.md) is planar so far: refuse rather than drop |dV| <= a dt.
+        raise ScenarioError(
+            f"{source}: agents.max_accel in a 3-D run needs collision_avoidance.safety = "
+            "false (the 3-D safety layer is first order only, docs/3d.md)",
+            key="agents.max_accel")
     deadlock = ca.get("deadlock", "resolve")
     if deadlock not in DEADLOCK_MODES:
         raise c.fail("collision_avoidance.deadlock", deadlock,

@@ -331,13 +331,20 @@ def _orca3d_stepper(scenario: Scenario) -> Callable[[np.ndarray, np.ndarray, np.
 
 def _safety_stepper(scenario: Scenario) -> Any:
     """The safety layer with the scenario's parameters (a :class:`orcaform.safety.SafetyFilter`,
-    second order where ``agents.max_accel`` is set), or None when it is off: ``safety =
-    false``, no collision avoidance at all, or a 3-D run (the layer is planar)."""
-    if not (scenario.collision_avoidance and scenario.safety) or scenario.dim != 2:
+    second order where ``agents.max_accel`` is set; in 3-D a
+    :class:`orcaform.safety3d.SafetyFilter3D`), or None when it is off: ``safety = false`` or
+    no collision avoidance at all."""
+    if not (scenario.collision_avoidance and scenario.safety):
         return None
+    a = scenario.agents
+    if scenario.dim == 3:
+        from .safety3d import SafetyFilter3D
+
+        return SafetyFilter3D(a.n, time_step=scenario.dt, radius=a.radius,
+                              max_speed=a.max_speed,
+                              obstacles=orca3d_obstacles(scenario.solids))
     from .safety import SafetyFilter
 
-    a = scenario.agents
     return SafetyFilter(a.n, time_step=scenario.dt, radius=a.radius, max_speed=a.max_speed,
                         max_accel=a.max_accel, obstacles=scenario.obstacle_set())
 
