@@ -230,48 +230,54 @@ def run_sweep(
         warm_up = default_warm_up(spec.base, tuple(spec.fixed.items()))
 
     elapsed = 0.0
-    if todo:
-        size = chunk_size or batch_size(len(todo), workers)
-        chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
-        engine: Any = (
-            _SerialEngine(warm_up)
-            if workers == 0 and not scheduler
-            else _DaskEngine(workers, scheduler, warm_up, timeout)
-        )
-        writer = _PartWriter(out, flush_every, flush_seconds)
-        failed = 0
-        with engine:
-            # the bar starts once the workers are up and warm, so its rate is the runs' rate
-            bar = _progress_bar(len(plan), len(plan) - len(todo), progress, spec.name)
-            t0 = time.perf_counter()
-            try:
-                for row in engine.rows(chunks, runner):
-                    writer.add(row)
-                    if row.get("error") is not None:
-                        failed += 1
-                        bar.set_postfix(failed=failed, refresh=False)
-                    bar.update(1)
-            finally:
-                elapsed = time.perf_counter() - t0
-                writer.flush()
-                bar.close()
-        done = _select_rows(_read_parts(out), wanted, False)
-        _compact_parts(out, [done[c.run_id] for c in plan if c.run_id in done])
+    engine: Any = None
+    try:
+        if todo:
+            size = chunk_size or batch_size(len(todo), workers)
+            chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
+            if workers == 0 and not scheduler:
+                engine = _SerialEngine(warm_up)
+            else:
+                engine = _DaskEngine(workers, scheduler, warm_up, timeout)
+                # once every row is in, the cluster shuts down while the results are written
+                engine.close_in_background = True
+            writer = _PartWriter(out, flush_every, flush_seconds)
+            failed = 0
+            with engine:
+                # the bar starts once the workers are up and warm, so its rate is the runs' rate
+                bar = _progress_bar(len(plan), len(plan) - len(todo), progress, spec.name)
+                t0 = time.perf_counter()
+                try:
+                    for row in engine.rows(chunks, runner):
+                        writer.add(row)
+                        if row.get("error") is not None:
+                            failed += 1
+                            bar.set_postfix(failed=failed, refresh=False)
+                        bar.update(1)
+                finally:
+                    elapsed = time.perf_counter() - t0
+                    writer.flush()
+                    bar.close()
+            done = _select_rows(_read_parts(out), wanted, False)
+            _compact_parts(out, [done[c.run_id] for c in plan if c.run_id in done])
 
-    rows = [done[c.run_id] for c in plan if c.run_id in done]
-    table = _build_table(spec, rows)
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+        rows = [done[c.run_id] for c in plan if c.run_id in done]
+        table = _build_table(spec, rows)
+        import pyarrow as pa
+        import pyarrow.parquet as pq
 
-    buf = io.BytesIO()
-    pq.write_table(pa.Table.from_pandas(table, preserve_index=False), buf)
-    atomic_write_bytes(out / "results.parquet", buf.getvalue())
-    # hand back exactly what a reader of results.parquet gets
-    table = pq.read_table(io.BytesIO(buf.getvalue())).to_pandas()
-    summary = summarize(table, spec)
-    atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
-    if plots and len(table):
-        write_plots(table, spec, out)
+        buf = io.BytesIO()
+        pq.write_table(pa.Table.from_pandas(table, preserve_index=False), buf)
+        atomic_write_bytes(out / "results.parquet", buf.getvalue())
+        # hand back exactly what a reader of results.parquet gets
+        table = pq.read_table(io.BytesIO(buf.getvalue())).to_pandas()
+        summary = summarize(table, spec)
+        atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
+        if plots and len(table):
+            write_plots(table, spec, out)
+    finally:
+        if isinstance(engine, _DaskEngine):
+            engine.wait_closed()  # no worker outlives the sweep
     n_failed = int(table["error"].notna().sum()) if len(table) else 0
     return SweepOutcome(out, table, summary, len(plan), len(plan) - len(todo), len(todo),
                         n_failed, elapsed)

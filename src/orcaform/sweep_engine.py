@@ -167,7 +167,7 @@ class _WorkerSetup:
 class _Background:
     """Run ``fn()`` in a daemon thread; :meth:`join` waits and re-raises its exception."""
 
-    def __init__(self, fn: Callable[[], Any]):
+    def __init__(self, fn: Callable[[], Any], name: str = "orcaform-background"):
         self._error: BaseException | None = None
 
         def target() -> None:
@@ -176,7 +176,7 @@ class _Background:
             except BaseException as exc:  # handed to join()
                 self._error = exc
 
-        self._thread = threading.Thread(target=target, name="orcaform-warm-up", daemon=True)
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
         self._thread.start()
 
     def join(self) -> None:
@@ -231,6 +231,9 @@ class _DaskEngine:
         self.cluster: Any = None
         self.client: Any = None
         self._quiet: list[tuple[logging.Logger, int]] = []
+        #: after a complete sweep, close the cluster in a background thread (wait_closed)
+        self.close_in_background = False
+        self._closing: _Background | None = None
 
     def __enter__(self) -> _DaskEngine:
         from distributed import Client, LocalCluster
@@ -247,12 +250,6 @@ class _DaskEngine:
             if self.scheduler:
                 self.client = Client(self.scheduler, timeout=self.timeout)
             else:
-                warming = None
-                if self.warm_up is not None:
-                    # Fills numba's on-disk cache once, so the workers load instead of
-                    # compile.  It runs while the worker processes start (they only import
-                    # until their setup callback is registered below, after it has finished).
-                    warming = _Background(self.warm_up)
                 # Ctrl-C in a terminal reaches the whole process group; the workers ignore it
                 # (the disposition is inherited by the spawned processes) and this process
                 # shuts them down, instead of every worker printing a traceback.
@@ -270,21 +267,37 @@ class _DaskEngine:
                         env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
                     )
                 self.client = Client(self.cluster, timeout=self.timeout)
-                if warming is not None:
-                    warming.join()
             if self.cluster is not None:
-                # runs now on every worker, and on any worker that joins later (a restarted one)
+                # Runs now on every worker, in parallel, and on any worker that joins later
+                # (a restarted one).  This process does not warm up itself: with a warm numba
+                # cache it would only load kernels it never runs (a second of CPU that the
+                # starting workers need), and with a cold one the workers compile in
+                # parallel, which takes no longer than this process compiling first.
                 self.client.register_worker_callbacks(setup=_WorkerSetup(self.warm_up, True))
             elif self.warm_up is not None:
                 # someone else's cluster: warm its current workers, leave their signals alone
                 # and register nothing that outlives this sweep
                 self.client.run(_WorkerSetup(self.warm_up, False))
         except BaseException:
-            self.__exit__(None, None, None)
+            self._close()
             raise
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object = None, *exc: object) -> None:
+        if exc_type is None and self.close_in_background:
+            # The sweep is complete: the workers take about a second to shut down, while the
+            # results, summary and plots are written (run_sweep joins before it returns).
+            self._closing = _Background(self._close, name="orcaform-cluster-close")
+        else:
+            self._close()
+
+    def wait_closed(self) -> None:
+        """Wait for a close that ``__exit__`` started in the background."""
+        if self._closing is not None:
+            closing, self._closing = self._closing, None
+            closing.join()
+
+    def _close(self) -> None:
         try:
             if self.client is not None:
                 self.client.close(timeout=self.timeout)
@@ -298,6 +311,7 @@ class _DaskEngine:
                 pass
             for logger, level in self._quiet:
                 logger.setLevel(level)
+            self._quiet = []
 
     def rows(self, chunks: list[list[RunCase]], runner: Runner) -> Iterator[dict[str, Any]]:
         """Rows of all the cases, as their batches finish.
