@@ -89,6 +89,7 @@ def test_spanning_tree_matches_naive_bfs_and_csgraph(t):
     assert t.unreachable() == expected
     assert t.has_spanning_tree() == (not expected)
     assert graph._unreachable_csgraph(t.adjacency(), t.b) == expected
+    assert graph._unreachable_bfs(t.adjacency(), t.b) == expected  # the small-graph path
 
 
 @given(random_graphs())

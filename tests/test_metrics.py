@@ -272,3 +272,63 @@ def test_obstacle_metrics_on_blocks():
     assert m["min_obstacle_clearance"] > -RVO_EPSILON * res.dt
     assert m["obstacle_collisions"] == 0
     assert 1 <= m["min_obstacle_clearance_agent"] <= 100
+
+
+# --------------------------------------------------------------------------- compiled passes
+def _numpy_motion(res, dl_dist, dl_speed):
+    """The numpy expressions that the compiled per-row passes replaced (the reference)."""
+    err = np.hypot(*np.moveaxis(res.formation_error, -1, 0))
+    steps = np.hypot(*np.moveaxis(np.diff(res.positions, axis=0), -1, 0))
+    speed = np.hypot(*np.moveaxis(res.velocities, -1, 0))
+    rel = np.hypot(*np.moveaxis(res.velocities - res.leader_velocity[:, None, :], -1, 0))
+    still = (rel < dl_speed) | (speed < dl_speed) if res.scenario.is_formation else (
+        speed < dl_speed)
+    dv = np.hypot(*np.moveaxis(np.diff(res.velocities, axis=0), -1, 0)) / np.diff(res.time)[
+        :, None]
+    return err, steps, (err > dl_dist) & still, speed.max(), dv.max()
+
+
+def _same(a, b):
+    # bit for bit, NaN included
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 6), st.integers(1, 5), st.booleans(), st.randoms(use_true_random=False))
+def test_compiled_motion_passes_match_numpy_bit_for_bit(T, n, nan, rnd):
+    # (T >= 2: a fake run of one row has duration 0, which no scenario accepts)
+    from orcaform.metrics import _motion
+
+    rng = np.random.default_rng(rnd.getrandbits(32))
+    pos = rng.normal(0, 3, (T, n, 2))
+    vel = rng.normal(0, 0.1, (T, n, 2))
+    if nan:
+        vel[rng.integers(T), rng.integers(n), rng.integers(2)] = np.nan
+    res = _fake(pos, vel, leader=rng.normal(0, 1, (T, 2)), offsets=rng.normal(0, 3, (T, n, 2)),
+                leader_velocity=rng.normal(0, 0.1, (T, 2)))
+    for dl_dist, dl_speed in ((0.5, 0.05), (2.0, 0.2)):
+        err, steps, stuck, peak_v, peak_a = _motion(res, dl_dist, dl_speed)
+        e0, s0, k0, v0, a0 = _numpy_motion(res, dl_dist, dl_speed)
+        assert _same(err, e0) and _same(steps, s0) and _same(stuck, k0)
+        assert _same(peak_v, v0) and _same(peak_a, a0)
+
+
+def test_compiled_metrics_equal_the_numpy_metrics_on_every_planar_scenario(monkeypatch):
+    from orcaform import metrics
+    from orcaform.scenario import list_scenarios
+
+    checked = 0
+    for name in list_scenarios():
+        sc = load_scenario(name)
+        if sc.dim != 2:
+            continue
+        res = Simulation(load_scenario(name, {"duration": min(sc.duration, 40.0)})).run()
+        fast = compute_metrics(res)
+        with monkeypatch.context() as m:
+            m.setattr(metrics, "_motion", lambda *a: None)  # the numpy passes
+            slow = compute_metrics(res)
+        # every value, floats bit for bit (json round-trips float64 exactly)
+        assert json.dumps(fast, sort_keys=True) == json.dumps(slow, sort_keys=True), name
+        checked += 1
+    assert checked >= 5

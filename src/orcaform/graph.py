@@ -19,13 +19,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from functools import cached_property
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from .errors import GraphError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import networkx as nx
 
 __all__ = [
     "Topology",
@@ -75,6 +78,33 @@ def _as_pinning(pinning: ArrayLike | Mapping[int, float] | None, n: int) -> np.n
     return b
 
 
+
+
+#: Up to this many followers reachability is a breadth-first search in Python on the CSR arrays
+#: (about 10 us for paper-1's 4 followers); above it, scipy's (whose sparse-matrix set-up alone
+#: costs about 0.2 ms, paid twice by every run of a sweep).
+_PYTHON_BFS_MAX = 64
+
+
+def _unreachable_bfs(adjacency: sp.csr_matrix, b: np.ndarray) -> list[int]:
+    """:func:`_unreachable_csgraph` for small graphs: the same BFS on Python lists."""
+    n = adjacency.shape[0]
+    indptr = adjacency.indptr.tolist()
+    senders = adjacency.indices.tolist()
+    # row i of A lists whom follower i receives from; invert to "j sends to i"
+    sends_to: list[list[int]] = [[] for _ in range(n)]
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            sends_to[senders[k]].append(i)
+    seen = [bool(x > 0) for x in b.tolist()]  # the leader reaches the pinned followers
+    queue = [i for i in range(n) if seen[i]]
+    while queue:
+        j = queue.pop()
+        for i in sends_to[j]:
+            if not seen[i]:
+                seen[i] = True
+                queue.append(i)
+    return [i + 1 for i in range(n) if not seen[i]]
 
 
 def _unreachable_csgraph(adjacency: sp.csr_matrix, b: np.ndarray) -> list[int]:
@@ -291,6 +321,8 @@ class Topology:
     def to_networkx(self) -> nx.DiGraph:
         """Information-flow digraph on nodes 0..N: edge ``u -> v`` when v receives from u
         (``0 -> i`` for ``b_i > 0``); edge attribute ``weight``."""
+        import networkx as nx
+
         g = nx.DiGraph()
         g.add_nodes_from(range(self._n + 1))
         a = self._adjacency.tocoo()
@@ -302,8 +334,10 @@ class Topology:
 
     @cached_property
     def _unreachable(self) -> list[int]:
-        # (scipy's BFS at every size: networkx's took 0.8 ms for the 4-follower graph of
-        # paper-1, paid again by every run of a sweep.)
+        # (networkx's BFS took 0.8 ms for the 4-follower graph of paper-1, paid again by every
+        # run of a sweep; scipy's 0.2 ms, a Python one on the CSR arrays 10 us.)
+        if self._n <= _PYTHON_BFS_MAX:
+            return _unreachable_bfs(self._adjacency, self._b)
         return _unreachable_csgraph(self._adjacency, self._b)
 
     def unreachable(self) -> list[int]:

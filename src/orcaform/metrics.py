@@ -157,6 +157,47 @@ def _obstacle_clearance_kernel(pos, radius, ax, ay, bx, by, poly, solid_inside, 
             out[t, i] = best - radius[i]
 
 
+@njit(**KERNEL_FLAGS)
+def _motion_kernel(pos, vel, time, lp, lv, offsets, formation, dl_dist, dl_speed, err, steps,
+                   stuck, peaks):
+    """The per-row passes of :func:`compute_metrics` over a planar run, in one sweep.
+
+    Each value is computed with the operations, in the order, of the numpy expressions it
+    replaces (``tests/test_metrics.py`` checks them bit for bit): ``err[t, i] = |(P - P_L) -
+    H|``, ``steps[t, i] = |P[t + 1, i] - P[t, i]|``, ``stuck[t, i] = err > dl_dist and
+    (|V| < dl_speed or |V - V_L| < dl_speed)`` (formation; goals: ``|V| < dl_speed``),
+    ``peaks = (max |V|, max |V[t + 1] - V[t]| / (t_{t+1} - t_t))``, NaN if any value is NaN
+    (as ``np.max``).  Norms by ``hypot``, as ``np.hypot``.
+    """
+    T, n = pos.shape[0], pos.shape[1]
+    peak_v = -np.inf
+    peak_a = -np.inf
+    for t in range(T):
+        for i in range(n):
+            ex = (pos[t, i, 0] - lp[t, 0]) - offsets[t, i, 0]
+            ey = (pos[t, i, 1] - lp[t, 1]) - offsets[t, i, 1]
+            e = math.hypot(ex, ey)
+            err[t, i] = e
+            sp = math.hypot(vel[t, i, 0], vel[t, i, 1])
+            if not sp <= peak_v:  # a larger value, or NaN (which then stays)
+                if peak_v == peak_v:
+                    peak_v = sp
+            still = sp < dl_speed
+            if formation and not still and e > dl_dist:
+                still = math.hypot(vel[t, i, 0] - lv[t, 0], vel[t, i, 1] - lv[t, 1]) < dl_speed
+            stuck[t, i] = e > dl_dist and still
+            if t + 1 < T:
+                steps[t, i] = math.hypot(pos[t + 1, i, 0] - pos[t, i, 0],
+                                         pos[t + 1, i, 1] - pos[t, i, 1])
+                a = math.hypot(vel[t + 1, i, 0] - vel[t, i, 0],
+                               vel[t + 1, i, 1] - vel[t, i, 1]) / (time[t + 1] - time[t])
+                if not a <= peak_a:
+                    if peak_a == peak_a:
+                        peak_a = a
+    peaks[0] = peak_v
+    peaks[1] = peak_a
+
+
 # --------------------------------------------------------------------------- wrappers
 
 
@@ -334,8 +375,14 @@ def compute_metrics(
         out["min_obstacle_clearance"] = None
         out["obstacle_collisions"] = 0
 
+    # ---- the per-row passes: errors, path steps, speeds, accelerations, "stuck"
+    motion = _motion(result, dl_dist, dl_speed)
+    if motion is not None:
+        err, steps, stuck, peak_speed, peak_acc = motion
+    else:
+        err = _norms(result.formation_error)  # (T, n)
+
     # ---- formation (or goal) error, per phase
-    err = _norms(result.formation_error)  # (T, n)
     boundaries = [0] + [int(np.searchsorted(time, tc - 1e-9 * sc.dt)) for tc in result.change_times]
     boundaries.append(T)
     phases = []
@@ -366,18 +413,20 @@ def compute_metrics(
     out["phases"] = phases
 
     # ---- effort
-    steps = _norms(np.diff(pos, axis=0))  # (T-1, n)
+    if motion is None:
+        steps = _norms(np.diff(pos, axis=0))  # (T-1, n)
     path = steps.sum(axis=0)
     out["path_length"] = [float(x) for x in path]
     out["path_length_max"] = float(path.max())
     out["path_length_mean"] = float(path.mean())
-    speed = _norms(vel)
-    out["peak_speed"] = float(speed.max())
-    if T > 1:
-        dv = _norms(np.diff(vel, axis=0)) / np.diff(time)[:, None]
-        out["peak_acceleration"] = float(dv.max())
-    else:
-        out["peak_acceleration"] = 0.0
+    if motion is None:
+        speed = _norms(vel)
+        peak_speed = float(speed.max())
+        peak_acc = 0.0
+        if T > 1:
+            peak_acc = float((_norms(np.diff(vel, axis=0)) / np.diff(time)[:, None]).max())
+    out["peak_speed"] = float(peak_speed)
+    out["peak_acceleration"] = float(peak_acc) if T > 1 else 0.0
     out.update(_second_order_metrics(result))
 
     # ---- deadlock: far from the slot (goal) and nearly still, for long enough.  "Still" is
@@ -386,13 +435,14 @@ def compute_metrics(
     # a moving leader drifts at V_L and is still only relative to its slot; an agent pressed
     # against an obstacle stops dead (|V| ~ 0) while its slot moves on.  Goals do not move
     # (V_slot = 0): both tests coincide and goal scenarios keep the own-speed criterion.
-    if sc.is_formation:
-        rel = vel - result.leader_velocity[:, None, :]
-        rel_speed = _norms(rel)  # (T, n), m/s
-        still = (rel_speed < dl_speed) | (speed < dl_speed)
-    else:
-        still = speed < dl_speed
-    stuck = (err > dl_dist) & still
+    if motion is None:
+        if sc.is_formation:
+            rel = vel - result.leader_velocity[:, None, :]
+            rel_speed = _norms(rel)  # (T, n), m/s
+            still = (rel_speed < dl_speed) | (speed < dl_speed)
+        else:
+            still = speed < dl_speed
+        stuck = (err > dl_dist) & still
     episodes = []
     for i in range(n):
         for a, b in _runs(stuck[:, i]):
@@ -424,6 +474,28 @@ def compute_metrics(
     out["safety_first_time"] = _t(first[0] * sc.dt) if first.size else None
     out["wall_time"] = float(result.wall_time)
     return out
+
+
+def _motion(result: SimulationResult, dl_dist: float, dl_speed: float) -> tuple | None:
+    """:func:`_motion_kernel` on a planar result: ``(err, steps, stuck, peak_speed,
+    peak_acceleration)``; None for a 3-D one (numpy computes the same there)."""
+    pos = result.positions
+    if pos.ndim != 3 or pos.shape[2] != 2:
+        return None
+    T, n = pos.shape[:2]
+    err = np.empty((T, n))
+    steps = np.empty((max(T - 1, 0), n))
+    stuck = np.empty((T, n), dtype=np.bool_)
+    peaks = np.empty(2)
+
+    def c(x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(x, dtype=np.float64)
+
+    offsets = np.broadcast_to(np.asarray(result.offsets, dtype=np.float64), pos.shape)
+    _motion_kernel(c(pos), c(result.velocities), c(result.time), c(result.leader_position),
+                   c(result.leader_velocity), c(offsets), bool(result.scenario.is_formation),
+                   float(dl_dist), float(dl_speed), err, steps, stuck, peaks)  # fmt: skip
+    return err, steps, stuck, peaks[0], peaks[1]
 
 
 def _resolution(log: dict[str, Any] | None) -> dict[str, Any] | None:

@@ -380,7 +380,7 @@ def load_scenario(
             )
         source = f"builtin:{name_or_path}"
     try:
-        raw = tomllib.loads(text)
+        raw = _parse_toml(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
     if "name" not in raw:
@@ -388,6 +388,24 @@ def load_scenario(
     if overrides:
         _apply_overrides(raw, overrides, source)
     return scenario_from_dict(raw, source=source, strict=strict)
+
+
+#: Parsed scenario texts (text -> TOML document), so that a sweep, which loads the same base
+#: file for every run, parses it once per process: a deep copy costs 0.04 ms, the parse of
+#: paper-1 0.3 ms.  Bounded: the oldest entry goes first.
+_TOML_CACHE: dict[str, dict[str, Any]] = {}
+_TOML_CACHE_SIZE = 16
+
+
+def _parse_toml(text: str) -> dict[str, Any]:
+    """``tomllib.loads(text)``, as a fresh copy of a cached parse."""
+    raw = _TOML_CACHE.get(text)
+    if raw is None:
+        raw = tomllib.loads(text)
+        if len(_TOML_CACHE) >= _TOML_CACHE_SIZE:
+            _TOML_CACHE.pop(next(iter(_TOML_CACHE)), None)
+        _TOML_CACHE[text] = raw
+    return copy.deepcopy(raw)
 
 
 def _apply_overrides(raw: dict, overrides: Mapping[str, object], source: str) -> None:
