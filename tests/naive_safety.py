@@ -61,44 +61,119 @@ def closest(a, d, b, e):
 
 def constraints(i, P, V, radius, accel, dt, edges):
     """Agent i's rows (n, beta): it requires (n . v)(dt + |v|/(2 a)) <= beta."""
-    n_ag = P.shape[0]
-    out = []
+    rows = [pair_row(i, j, P, V, radius, accel, dt) for j in range(P.shape[0]) if j != i]
+    rows += [edge_row(i, P, V, radius, accel, dt, a, b) for a, b in edges]
+    return [r for r in rows if r is not None]
+
+
+# The documented tolerance of the exact swept checks (docs/safety.md, "Exact acceptance").
+EXACT_TOL = 1e-12
+# The documented number of dependency slots per agent: an agent whose conservative check fails
+# against more neighbours than this is projected.
+K_DEPS = 8
+
+
+def pair_row(i, j, P, V, radius, accel, dt):
+    """Agent i's conservative row (n, beta) against j, or None (no direction)."""
     _, e_i = brake(V[i], accel[i], dt)
-    for j in range(n_ag):
-        if j == i:
-            continue
-        _, e_j = brake(V[j], accel[j], dt)
-        lo, hi = (i, j) if i < j else (j, i)
-        e_lo = e_i if lo == i else e_j
-        e_hi = e_j if lo == i else e_i
-        d = P[hi] - P[lo]
-        c = closest(np.zeros(2), e_lo, d, e_hi)
-        vec = None if c is None else c[1] - c[0]
-        if vec is None or np.hypot(*vec) == 0.0:
-            vec = d
-        if np.hypot(*vec) == 0.0:
-            continue
-        n = vec / np.hypot(*vec)
-        h_lo = max(0.0, float(n @ e_lo))
-        h_hi = min(float(n @ d), float(n @ (d + e_hi)))
-        spare = max(h_hi - h_lo - (radius[i] + radius[j]) * (1 + GAP_MARGIN), 0.0)
-        if lo == i:
-            out.append((n, h_lo + 0.5 * spare))
-        else:
-            out.append((-n, max(0.0, float(-n @ e_i)) + 0.5 * spare))
-    for a, b in edges:
-        u = a - P[i]
-        c = closest(np.zeros(2), e_i, u, b - a)
-        vec = None if c is None else c[1] - c[0]
-        if vec is None or np.hypot(*vec) == 0.0:
-            vec = _point_segment(np.zeros(2), u, b - a)
-        if np.hypot(*vec) == 0.0:
-            continue
-        n = vec / np.hypot(*vec)
-        h_a = max(0.0, float(n @ e_i))
-        h_b = min(float(n @ u), float(n @ (b - P[i])))
-        out.append((n, h_a + max(h_b - h_a - radius[i] * (1 + GAP_MARGIN), 0.0)))
-    return out
+    _, e_j = brake(V[j], accel[j], dt)
+    lo, hi = (i, j) if i < j else (j, i)
+    e_lo = e_i if lo == i else e_j
+    e_hi = e_j if lo == i else e_i
+    d = P[hi] - P[lo]
+    c = closest(np.zeros(2), e_lo, d, e_hi)
+    vec = None if c is None else c[1] - c[0]
+    if vec is None or np.hypot(*vec) == 0.0:
+        vec = d
+    if np.hypot(*vec) == 0.0:
+        return None
+    n = vec / np.hypot(*vec)
+    h_lo = max(0.0, float(n @ e_lo))
+    h_hi = min(float(n @ d), float(n @ (d + e_hi)))
+    spare = max(h_hi - h_lo - (radius[i] + radius[j]) * (1 + GAP_MARGIN), 0.0)
+    if lo == i:
+        return n, h_lo + 0.5 * spare
+    return -n, max(0.0, float(-n @ e_i)) + 0.5 * spare
+
+
+def edge_row(i, P, V, radius, accel, dt, a, b):
+    """Agent i's conservative row against the edge [a, b], or None."""
+    _, e_i = brake(V[i], accel[i], dt)
+    u = a - P[i]
+    c = closest(np.zeros(2), e_i, u, b - a)
+    vec = None if c is None else c[1] - c[0]
+    if vec is None or np.hypot(*vec) == 0.0:
+        vec = _point_segment(np.zeros(2), u, b - a)
+    if np.hypot(*vec) == 0.0:
+        return None
+    n = vec / np.hypot(*vec)
+    h_a = max(0.0, float(n @ e_i))
+    h_b = min(float(n @ u), float(n @ (b - P[i])))
+    return n, h_a + max(h_b - h_a - radius[i] * (1 + GAP_MARGIN), 0.0)
+
+
+def exact_pair(i, j, P, Q, radius, dt):
+    """E_ij as documented: on the two proposals, lower id first; the swept distance is the
+    distance from the origin to the relative segment [d, d + w dt]."""
+    lo, hi = (i, j) if i < j else (j, i)
+    d = P[hi] - P[lo]
+    w = Q[hi] - Q[lo]
+    R = radius[lo] + radius[hi]
+    if float(d @ d) < R * R:
+        return float(d @ w) >= 0.0
+    near = _point_segment(np.zeros(2), d, w * dt)
+    return float(near @ near) >= (R * (1 - EXACT_TOL)) ** 2
+
+
+def exact_edge(p, q, r, dt, a, b):
+    """The exact obstacle check as documented."""
+    c = _point_segment(p, a, b - a)
+    off = p - c
+    if float(off @ off) < r * r:
+        return float(off @ off) > 0.0 and float(off @ q) >= 0.0
+    pair = closest(p, q * dt, a, b - a)
+    if pair is None:
+        return False
+    gap = pair[1] - pair[0]
+    return float(gap @ gap) >= (r * (1 - EXACT_TOL)) ** 2
+
+
+def accepted(P, V, Q, dt, radius, speed, accel, edges):
+    """The documented acceptance: ``ok`` and dependencies per agent, then the largest set
+    A = {i : ok_i and D_i within A} by iterating from "everybody" until nothing changes."""
+    n = P.shape[0]
+    ok = np.ones(n, dtype=bool)
+    deps: list[list[int]] = [[] for _ in range(n)]
+    for i in range(n):
+        q = Q[i]
+        first = not math.isfinite(accel[i])
+        k = dt if first else dt + float(np.hypot(*q)) / (2.0 * accel[i])
+        good = float(q @ q) <= speed[i] ** 2 * (1 + 1e-9)
+        if not first:
+            good = good and float((q - V[i]) @ (q - V[i])) <= (accel[i] * dt) ** 2 * (1 + 1e-9)
+        for j in range(n):
+            if j == i:
+                continue
+            row = pair_row(i, j, P, V, radius, accel, dt)
+            if row is None or float(row[0] @ q) * k <= row[1]:
+                continue
+            if first and not math.isfinite(accel[j]) and exact_pair(i, j, P, Q, radius, dt):
+                deps[i].append(j)
+            else:
+                good = False
+        for a, b in edges:
+            row = edge_row(i, P, V, radius, accel, dt, a, b)
+            if row is None or float(row[0] @ q) * k <= row[1]:
+                continue
+            if not (first and exact_edge(P[i], q, radius[i], dt, a, b)):
+                good = False
+        ok[i] = good and len(deps[i]) <= K_DEPS
+    acc = ok.copy()
+    while True:
+        new = np.array([acc[i] and all(acc[j] for j in deps[i]) for i in range(n)], dtype=bool)
+        if np.array_equal(new, acc):
+            return acc
+        acc = new
 
 
 def closest_in(target, center, radius, halfplanes, scale):
@@ -139,8 +214,9 @@ def admissible(cons, v, a, dt, tol=0.0):
     return all(float(n @ v) * k <= beta + tol for n, beta in cons)
 
 
-def safe_velocities(P, V, Q, dt, radius, max_speed, max_accel=None, polygons=()):
-    """Reference final velocities (n, 2), and the (n,) bool "changed"."""
+def safe_velocities(P, V, Q, dt, radius, max_speed, max_accel=None, polygons=(),
+                    return_accepted=False):
+    """Reference final velocities (n, 2), and the (n,) bool "changed" (and the accepted set)."""
     P, V, Q = (np.asarray(x, dtype=float) for x in (P, V, Q))
     n = P.shape[0]
     radius = np.broadcast_to(np.asarray(radius, dtype=float), (n,))
@@ -157,14 +233,12 @@ def safe_velocities(P, V, Q, dt, radius, max_speed, max_accel=None, polygons=())
         edges = [(ob.point[a], ob.point[ob.next[a]]) for a in range(ob.num_vertices)]
     out = Q.copy()
     changed = np.zeros(n, dtype=bool)
+    keep = accepted(P, V, Q, dt, radius, speed, accel, edges)
     for i in range(n):
+        if keep[i]:
+            continue
         cons = constraints(i, P, V, radius, accel, dt, edges)
         a, s, q = accel[i], speed[i], Q[i]
-        ok = np.hypot(*q) <= s * math.sqrt(1 + 1e-9)
-        if math.isfinite(a):
-            ok = ok and np.hypot(*(q - V[i])) <= a * dt * math.sqrt(1 + 1e-9)
-        if ok and admissible(cons, q, a, dt):
-            continue
         changed[i] = True
         if not math.isfinite(a):
             hp = [(u, h / dt - TIGHTEN * (h / dt + s)) for u, h in cons]
@@ -200,4 +274,6 @@ def safe_velocities(P, V, Q, dt, radius, max_speed, max_accel=None, polygons=())
                 if np.hypot(*(x - q)) < np.hypot(*(best - q)) or best is b:
                     best = x
         out[i] = best
+    if return_accepted:
+        return out, changed, keep
     return out, changed

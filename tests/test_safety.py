@@ -37,9 +37,28 @@ def scenes(draw, second_order: bool, obstacles: bool = False):
         # proposals anywhere: inside and outside the acceleration disc
         Q = V + rng.normal(size=(n, 2)) * (accel * dt)[:, None] * draw(
             st.sampled_from([0.5, 1.0, 3.0]))
-    if draw(st.booleans()):
-        # duplicates of proposals / symmetric cases are the hard ones for the LP
+    mode = draw(st.sampled_from(["free", "same", "convoy", "graze"]))
+    if mode == "same":
+        # duplicates of proposals / symmetric cases are the hard ones for the LP; close
+        # agents moving alike fail the conservative check and pass the exact one
         Q[:] = Q[0]
+    elif mode == "convoy":
+        # a crowd moving together with small differences (followers trailing closely)
+        Q[:] = Q[0] + rng.normal(size=(n, 2)) * 0.05 * speed[:, None] * draw(
+            st.sampled_from([0.01, 0.1, 1.0]))
+    elif mode == "graze" and n >= 2:
+        # agents 0 and 1 pass each other at exactly (1 + eps)(r_0 + r_1) within the step:
+        # ORCA's answers do this; the exact check must accept eps >= -1e-12 and refuse less
+        R = radius[0] + radius[1]
+        eps = draw(st.sampled_from([0.0, 1e-14, -3e-13, -1e-11, 1e-3, -1e-3]))
+        ang = rng.uniform(0, 2 * np.pi)
+        c = R * (1 + eps) * np.array([np.cos(ang), np.sin(ang)])
+        u = np.array([-c[1], c[0]]) / np.hypot(*c) * draw(st.sampled_from([1.0, -1.0]))
+        tau = dt * draw(st.sampled_from([0.0, 0.3, 1.0, 1.7]))
+        wlen = rng.uniform(0.2, 2.0)
+        P[1] = P[0] + c - u * wlen * tau
+        Q[1] = Q[0] + u * wlen
+        speed[:2] = np.maximum(speed[:2], np.hypot(*Q[:2].T) * 1.01)
     polys = []
     if obstacles:
         k = draw(st.integers(1, 2))
@@ -81,17 +100,20 @@ def _point_edge(p, a, b):
     return float(np.hypot(*(p - a - t * e)))
 
 
-def _path_edge_min(p, step, a, b, samples=65):
-    # the distance from a point moving on a segment to an edge is convex along the segment;
-    # a fine sample plus the endpoints is an upper bound on the true minimum used only in
-    # the "not deeper" direction below, so it cannot hide a violation larger than the grid.
-    ts = np.linspace(0.0, 1.0, samples)
-    return min(_point_edge(p + t * step, a, b) for t in ts)
+def _path_edge_min(p, step, a, b):
+    """Exact distance between the swept segment [p, p + step] and the edge [a, b] (0 if they
+    cross; else, in 2-D, the closest pair involves an endpoint of one of them)."""
+    c = naive.closest(p, step, a, b - a)
+    return 0.0 if c is None else float(np.hypot(*(c[1] - c[0])))
 
 
 # Distances in these scenes are O(10 m): 1e-9 m covers rounding of float64 positions and of
 # the LP (whose lines are tightened by 1e-13 relative, docs/safety.md) many times over.
 TOL = 1e-9
+# First order, where the bound is exact: the positions are O(10 m) (ulp ~2e-15 m) and each
+# distance here and in the kernel's checks is a handful of float64 operations on them, so the
+# rounding is ~1e-14 m; 1e-12 m leaves a factor of 100 (and is 1e3 below TOL).
+ROUND = 1e-12
 
 
 # ----------------------------------------------------------------------------- first order
@@ -102,10 +124,17 @@ TOL = 1e-9
 def test_first_order_matches_naive(scene):
     P, V, Q, radius, speed, dt, accel, polys = scene
     out, changed = _run(*scene)
-    ref, ref_changed = naive.safe_velocities(P, V, Q, dt, radius, speed, None, polys)
+    ref, ref_changed, keep = naive.safe_velocities(P, V, Q, dt, radius, speed, None, polys,
+                                                   return_accepted=True)
+    # The same accepted set (the naive one is the documented fixed point, iterated), and an
+    # agent is altered exactly when it is not accepted (a rejected agent's proposal fails one
+    # of its conservative constraints or a limit, so its projection moves it).
     np.testing.assert_array_equal(changed, ref_changed)
-    # Unchanged rows are the proposal bit for bit; changed ones are the closest admissible
-    # point, which both find to ~1e-12 (the kernel's lines are tightened by 1e-13 relative).
+    np.testing.assert_array_equal(changed, ~keep)
+    # Accepted rows are the proposal bit for bit; changed ones are the closest admissible
+    # point (unique: a strictly convex objective on a convex set), which both find up to the
+    # kernel's 1e-13 relative tightening of the lines, amplified where two lines meet at a
+    # small angle (LP2 calls lines within 1e-5 rad parallel): 1e-7 m/s bounds that.
     np.testing.assert_array_equal(out[~changed], Q[~changed])
     np.testing.assert_allclose(out, ref, atol=1e-7)
 
@@ -125,13 +154,14 @@ def test_first_order_invariants(scene):
             R = radius[i] + radius[j]
             d0 = float(np.hypot(*d))
             low = _min_dist_segment(d, (out[j] - out[i]) * dt)
-            # no new overlap within the step; an existing one does not deepen
-            assert low >= min(R, d0) - TOL, (i, j, low, R, d0)
+            # no new overlap within the step beyond the exact check's documented 1e-12
+            # relative; an existing one does not deepen
+            assert low >= min(R * (1 - 1e-12), d0) - ROUND, (i, j, low, R, d0)
     for i in range(n):
         for a, b in _edges(polys):
             d0 = _point_edge(P[i], a, b)
             low = _path_edge_min(P[i], out[i] * dt, a, b)
-            assert low >= min(radius[i], d0) - TOL
+            assert low >= min(radius[i] * (1 - 1e-12), d0) - ROUND
 
 
 @settings(max_examples=60, deadline=None)
@@ -335,3 +365,108 @@ def test_full_neighbour_list_is_searched_again():
                                    return_changed=True)
     ref, _ = naive.safe_velocities(P, V, Q, 0.1, 0.05, 3.0)
     np.testing.assert_allclose(out, ref, atol=1e-7)
+
+
+# ----------------------------------------------------------------------------- exact acceptance
+
+
+def _graze(eps, dt=0.5, tau=0.25):
+    """Agents 0 and 1 (radii 0.5) that pass at exactly (1 + eps)(r_0 + r_1) at time tau of the
+    step, agent 1 moving tangentially at 2 m/s past agent 0 (at rest)."""
+    R = 1.0
+    P = np.array([[0.0, 0.0], [R * (1 + eps), -2.0 * tau]])
+    Q = np.array([[0.0, 0.0], [0.0, 2.0]])
+    return P, Q, dt
+
+
+@pytest.mark.parametrize("eps, kept", [(0.0, True), (1e-14, True), (-3e-13, True),
+                                       (-5e-12, False), (-1e-6, False)])
+def test_exact_check_accepts_grazes_only(eps, kept):
+    P, Q, dt = _graze(eps)
+    # The conservative check fails for agent 1: it closes n . v dt = 0.447 m along the line
+    # of sight with a gap of about 0.1 m.
+    d = P[0] - P[1]
+    gap = np.hypot(*d) - 1.0
+    assert float(d @ Q[1]) / np.hypot(*d) * dt > gap / 2
+    out, changed = safe_velocities(P, np.zeros((2, 2)), Q, time_step=dt, radius=0.5,
+                                   max_speed=3.0, return_changed=True)
+    # (agent 0 at rest satisfies its check; the pair is rescued, or not, as a whole)
+    assert changed.tolist() == [False, not kept]
+    if kept:
+        assert out.tobytes() == Q.tobytes()
+    low = _min_dist_segment(P[1] - P[0], (out[1] - out[0]) * dt)
+    assert low >= 1.0 * (1 - 1e-12) - ROUND
+
+
+def test_a_rejection_travels_along_dependencies():
+    # 0 and 1 graze (1 depends on 0 and 0 on 1 only if 0's check fails: 0 is at rest, fine);
+    # 2 runs straight into 3 (E fails for both) and 1 also grazes 2: 1 depends on 2, which is
+    # rejected, so 1 is projected too; 0 keeps its proposal.
+    P, Q, dt = _graze(0.0)
+    P = np.vstack([P, [[1.0, 2.2], [1.0, 3.4]]])
+    Q = np.vstack([Q, [[0.0, 2.0], [0.0, -2.0]]])
+    out, changed = safe_velocities(P, np.zeros((4, 2)), Q, time_step=dt, radius=0.5,
+                                   max_speed=3.0, return_changed=True)
+    ref, ref_changed, keep = naive.safe_velocities(P, np.zeros((4, 2)), Q, dt, 0.5, 3.0,
+                                                   return_accepted=True)
+    assert keep.tolist() == [True, False, False, False]
+    np.testing.assert_array_equal(changed, ~keep)
+    np.testing.assert_allclose(out, ref, atol=1e-7)
+    for i in range(4):
+        for j in range(i + 1, 4):
+            d0 = float(np.hypot(*(P[j] - P[i])))
+            low = _min_dist_segment(P[j] - P[i], (out[j] - out[i]) * dt)
+            assert low >= min(1.0 * (1 - 1e-12), d0) - ROUND
+
+
+@pytest.mark.parametrize("radius, kept", [(0.5, True), (0.85, False)])
+def test_exact_check_passes_a_wall_tip(radius, kept):
+    # Moving up past the tip (2, 0) of a wall: the nearest approach is 0.8 m; the conservative
+    # check (the half-plane toward the tip) refuses the step, the exact one accepts it when
+    # the radius is below 0.8 m.
+    wall = Obstacles([np.array([[2.0, 0.0], [6.0, 0.0]])])
+    p = np.array([[1.2, -0.8]])
+    q = np.array([[0.0, 1.6]])
+    out, changed = safe_velocities(p, q, q, time_step=1.0, radius=radius, max_speed=2.0,
+                                   obstacles=wall, return_changed=True)
+    assert bool(changed[0]) is not kept
+    if kept:
+        assert out.tobytes() == q.tobytes()
+    assert _path_edge_min(p[0], out[0], np.array([2.0, 0.0]), np.array([6.0, 0.0])) >= \
+        min(radius, 0.8) * (1 - 1e-12) - ROUND
+
+
+def test_overlapping_pair_may_separate_but_not_approach_exactly():
+    # Overlapping by 0.5 m; the exact rule lets the pair keep proposals whose distance does
+    # not decrease (d . w >= 0) although each alone fails the conservative check.
+    p = np.array([[0.0, 0.0], [1.5, 0.0]])
+    q = np.array([[1.0, 0.0], [1.0, 0.0]])  # moving together: d . w = 0
+    out, changed = safe_velocities(p, q, q, time_step=0.5, radius=1.0, max_speed=2.0,
+                                   return_changed=True)
+    assert not changed.any() and out.tobytes() == q.tobytes()
+    q2 = np.array([[1.0, 0.0], [0.999, 0.0]])  # closing by 1 mm/s: refused
+    out, changed = safe_velocities(p, q2, q2, time_step=0.5, radius=1.0, max_speed=2.0,
+                                   return_changed=True)
+    # agent 1 moves away along the line of sight (its conservative check holds); agent 0
+    # is projected onto "no approach"
+    assert changed.tolist() == [True, False] and out[1, 0] - out[0, 0] >= -1e-12
+
+
+def test_all_pairs_scan_equals_the_grid():
+    # Up to 64 agents the layer scans all pairs instead of building the grid; adding far-away
+    # agents (out of everybody's reach) switches to the grid and must not change anybody's
+    # answer, bit for bit (the projection orders its constraints by position, not by grid).
+    rng = np.random.default_rng(11)
+    n = 60
+    P = rng.uniform(-4, 4, (n, 2))
+    V = rng.normal(size=(n, 2))
+    Q = rng.normal(size=(n, 2)) * 1.5
+    Q[::3] = Q[0]
+    far = 1000.0 + 10.0 * np.arange(30)[:, None] * np.ones((1, 2))
+    a, ch_a = safe_velocities(P, V, Q, time_step=0.25, radius=0.4, max_speed=2.0,
+                              return_changed=True)
+    b, ch_b = safe_velocities(np.vstack([P, far]), np.vstack([V, np.zeros((30, 2))]),
+                              np.vstack([Q, np.zeros((30, 2))]), time_step=0.25, radius=0.4,
+                              max_speed=2.0, return_changed=True)
+    assert 0 < ch_a.sum() < n
+    assert a.tobytes() == b[:n].tobytes() and np.array_equal(ch_a, ch_b[:n])

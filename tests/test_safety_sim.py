@@ -50,22 +50,26 @@ def test_no_avoidance_means_no_safety_layer():
 
 
 @pytest.mark.parametrize("name", ["paper-1", "paper-2"])
-def test_paper_runs_identical_until_the_layer_first_acts(name):
-    """With the layer on, a run is bit-identical to the plain one up to the first step in
-    which the layer acted (docs/safety.md explains why it acts in the paper scenarios: ORCA
-    lets agents pass within millimetres, touching within the step)."""
+def test_paper_runs_are_bit_identical_with_the_layer_on(name):
+    """Issue #13: the paper scenarios as shipped are bit-identical with the layer on.  ORCA's
+    diagonal swap grazes (the discs touch within a step to ~1e-16 m), which the conservative
+    check alone refuses; the exact swept check on both proposals accepts it (docs/safety.md,
+    "Exact acceptance"), so the layer never acts."""
     on = Simulation(load_scenario(name)).run()
     off = Simulation(load_scenario(name, {"collision_avoidance.safety": False})).run()
-    acted = np.flatnonzero(on.safety_acted)
-    first = int(acted[0]) if acted.size else on.step[-1] + 1
-    rows = on.step <= first
-    np.testing.assert_array_equal(on.positions[rows], off.positions[rows])
+    plain = Simulation(load_scenario(name, {"collision_avoidance.safety": False,
+                                            "collision_avoidance.deadlock": "off"})).run()
+    assert on.safety and not off.safety
+    assert on.safety_acted.sum() == 0
+    a, b, c = on.arrays(), off.arrays(), plain.arrays()
+    assert a.keys() == b.keys() == c.keys()
+    for key in a:
+        if key != "safety":  # the flag itself (True / False / False)
+            assert np.asarray(a[key]).tobytes() == np.asarray(b[key]).tobytes(), key
+            assert np.asarray(b[key]).tobytes() == np.asarray(c[key]).tobytes(), key
     assert pair_clearance(on.positions, on.radius)[0].min() >= 0.0
     m = on.metrics()
-    assert m["safety"] and m["safety_steps"] == acted.size
-    assert m["collisions"] == 0
-    # the formation still forms and re-forms to the same accuracy
-    assert abs(m["formation_error_max"] - off.metrics()["formation_error_max"]) < 1e-6
+    assert m["safety"] and m["safety_steps"] == 0 and m["collisions"] == 0
 
 
 def test_metrics_and_npz_carry_the_layer(tmp_path: Path, capsys):

@@ -1,9 +1,9 @@
 """The no-overlap safety layer: a last filter on the velocities an avoidance method chose.
 
 After the avoidance step (ORCA, AVO, ...) each agent ``i`` has a proposed velocity ``v_i``.
-This filter returns, per agent, the velocity closest to the proposal that satisfies one
-half-plane per nearby agent and per nearby obstacle edge; when the proposal already satisfies
-them it is returned untouched, bit for bit.  The rule and its proofs are in
+This filter keeps every proposal that is safe together with its neighbours' (bit for bit) and
+returns, for every other agent, the velocity closest to its proposal that satisfies one
+half-plane per nearby agent and per nearby obstacle edge.  The rule and its proofs are in
 ``docs/safety.md``; in short, with step ``dt``:
 
 * **brake future** ``B_i``: the segment an agent sweeps if it brakes from now on at its
@@ -20,6 +20,13 @@ them it is returned untouched, bit for bit.  The rule and its proofs are in
   dt)``;
 * obstacles: the same with the edge segment in place of ``B_j``, and the agent takes the
   whole spare width;
+* **exact acceptance** (first-order agents): where agent ``i``'s proposal fails its half-plane
+  against ``j``, the exact swept check ``E_ij`` on *both* proposals (canonical order: lower id
+  first) may still vouch for the pair: ``min_{t in [0, dt]} |d + t w| >= (r_i + r_j)(1 -
+  1e-12)``, or ``d . w >= 0`` for a pair that already overlaps; ``i`` then depends on ``j``
+  keeping its proposal.  Obstacle edges have their own exact check.  The agents that keep
+  their proposals are the largest set closed under the dependencies
+  (:func:`orcaform.safety_protocol.accepted_set`); all others are projected;
 * second order: ``|v - V_i| <= a_i dt`` and ``|v| <= max_speed``.  The set is not convex,
   so it is searched over a few speed caps ``sigma`` (each a 2-D linear program: RVO2's LP2
   in ``w = v - V_i`` on the acceleration disc, the cap as one half-plane); the braking
@@ -27,11 +34,13 @@ them it is returned untouched, bit for bit.  The rule and its proofs are in
 
 Three tiers, as in :mod:`orcaform.orca.api`:
 
-* serial kernels: :func:`pair_constraint`, :func:`edge_constraint`, :func:`solve_agent` (one
-  agent), :func:`range_scan` (neighbours in the grid) and :func:`_safety_chunk` (a chunk of
-  agents in grid order, writing into preallocated output);
-* :func:`safety_driver`, one ``@njit(parallel=True)`` driver over the chunks with a
-  ``serial`` switch (no serial twin), callable from other numba code;
+* serial kernels: :func:`pair_constraint`, :func:`edge_constraint`, :func:`exact_pair`,
+  :func:`exact_edge`, :func:`solve_agent` (one agent), :func:`range_scan` (neighbours in the
+  grid), :func:`_check_chunk` and :func:`_project_chunk` (a chunk of agents in grid order,
+  writing into preallocated output);
+* :func:`safety_driver`, one ``@njit(parallel=True)`` driver with a ``serial`` switch (no
+  serial twin), callable from other numba code, in three phases: checks (parallel over
+  chunks), the accepted set (serial), projection of the rejected agents (parallel);
 * :func:`safe_velocities` and :class:`SafetyFilter`, which validate and call the driver.
 
 The neighbour grid and the linear program are :mod:`orcaform.orca`'s (``neighbors``,
@@ -56,6 +65,7 @@ from .orca.lp import linear_program2
 from .orca.neighbors import _bounding_box, _find_cell, build_grid_into, grid_work_size
 from .orca.obstacle_lines import obstacle_edges_near
 from .orca.obstacles import Obstacles
+from .safety_protocol import accepted_set
 
 __all__ = ["SafetyFilter", "safe_velocities", "safety_driver", "safety_work_size"]
 
@@ -83,6 +93,16 @@ _REACH_ABS = 1e-9
 # Agents are kept this much (relative to r_i + r_j, or r_i for an edge) farther apart than
 # touching, so that the rounding of the position update (~1e-14 m) never shows as an overlap.
 _GAP_MARGIN = 1e-9
+# The exact swept check accepts a pair whose swept distance stays >= (r_i + r_j)(1 - 1e-12)
+# (an edge: r_i (1 - 1e-12)): ORCA's own answers graze (touch to ~1e-16 within a step); the
+# depth this allows cannot accumulate (docs/safety.md, "Exact acceptance").
+_EXACT_TOL = 1e-12
+# Dependency slots per agent (neighbours whose conservative check fails and whose exact check
+# holds); an agent with more is projected, which is always safe.
+_K_DEPS = 8
+# Up to this many agents the layer scans all pairs (one grid cell) instead of building the
+# grid (measured: docs/safety.md, "Cost").
+_BRUTE_MAX = 64
 
 # Rows of the float workspace (_FROWS, n); 0, 1 are the grid's sorted positions.
 # Rows 2-12 are by sorted slot.
@@ -479,21 +499,93 @@ def solve_agent(cons, n_cons, vx, vy, qx, qy, speed, accel, time_step, lines):
     return True, best_x, best_y
 
 
+# --------------------------------------------------------------------------- exact checks
+@njit(**KERNEL_FLAGS)
+def exact_pair(ax, ay, aqx, aqy, bx, by, bqx, bqy, rad_sum, time_step):
+    """The exact swept check ``E`` of a pair of first-order agents on their two proposals.
+
+    Call it in the pair's canonical order (agent ``a`` the lower id), so that both agents get
+    the same answer bit for bit.  With ``d = P_b - P_a``, ``w = v_b - v_a``, ``R = rad_sum``:
+    if ``|d| >= R`` it holds when ``min_{t in [0, dt]} |d + t w| >= R (1 - 1e-12)``; if the
+    agents already overlap (``|d| < R``) it holds when ``d . w >= 0`` (the distance, convex in
+    ``t``, does not decrease over the step).  Squared distances throughout.
+    """
+    dx = bx - ax
+    dy = by - ay
+    wx = bqx - aqx
+    wy = bqy - aqy
+    dw = dx * wx + dy * wy
+    if dx * dx + dy * dy < rad_sum * rad_sum:
+        return dw >= 0.0
+    ww = wx * wx + wy * wy
+    t = 0.0
+    if ww > 0.0:
+        t = -dw / ww
+        if t < 0.0:
+            t = 0.0
+        elif t > time_step:
+            t = time_step
+    mx = dx + t * wx
+    my = dy + t * wy
+    low = rad_sum * (1.0 - _EXACT_TOL)
+    return mx * mx + my * my >= low * low
+
+
+@njit(**KERNEL_FLAGS)
+def exact_edge(px, py, qx, qy, rad, ax, ay, bx, by, time_step):
+    """The exact swept check of a first-order agent at ``p`` with proposal ``q`` against the
+    obstacle edge ``[a, b]``.
+
+    If the agent does not overlap the edge (its distance to it is ``>= rad``) it holds when
+    the swept segment ``[p, p + q dt]`` stays ``>= rad (1 - 1e-12)`` from the edge; if it
+    overlaps it, when the distance does not decrease: ``(p - c) . q >= 0`` with ``c`` the
+    nearest edge point and ``|p - c| > 0`` (the distance to a convex set is convex along a
+    line).
+    """
+    ux = ax - px
+    uy = ay - py
+    fx = bx - ax
+    fy = by - ay
+    _, t0 = closest_points(0.0, 0.0, 0.0, 0.0, ux, uy, fx, fy)
+    cx = ux + t0 * fx
+    cy = uy + t0 * fy
+    c2 = cx * cx + cy * cy
+    if c2 < rad * rad:
+        return c2 > 0.0 and -(cx * qx + cy * qy) >= 0.0
+    sx_ = qx * time_step
+    sy_ = qy * time_step
+    if _crosses(0.0, 0.0, sx_, sy_, ux, uy, fx, fy):
+        return False
+    s, t = closest_points(0.0, 0.0, sx_, sy_, ux, uy, fx, fy)
+    mx = (ux + t * fx) - s * sx_
+    my = (uy + t * fy) - s * sy_
+    low = rad * (1.0 - _EXACT_TOL)
+    return mx * mx + my * my >= low * low
+
+
 # --------------------------------------------------------------------------- the crowd
 @njit(**KERNEL_FLAGS)
 def safety_work_size(n):
     """Length of the int64 workspace :func:`safety_driver` needs for ``n`` agents (its float
     workspace is ``(13, n)``)."""
-    return grid_work_size(n) + n
+    # grid | rejected slots (n) | n_deps (n) | deps (n, _K_DEPS) | accepted_set's work
+    return grid_work_size(n) + 2 * n + n * _K_DEPS + (2 * n + 1 + n * _K_DEPS)
 
 
 @njit(**KERNEL_FLAGS)
 def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
            iwork, fwork):
-    """Reaches, the grid, and the agent data in grid order (serial, O(n))."""
+    """Reaches, the grid, and the agent data in grid order (serial, O(n)).
+
+    Up to ``_BRUTE_MAX`` agents the "grid" is a single cell holding every agent in id order
+    (no sort): :func:`range_scan` then scans all pairs.
+    """
     n = positions.shape[0]
     g = grid_work_size(n)
     visit = iwork[g:g + n]
+    n_deps = iwork[g + n:g + 2 * n]
+    deps = iwork[g + 2 * n:g + 2 * n + n * _K_DEPS].reshape((n, _K_DEPS))
+    pwork = iwork[g + 2 * n + n * _K_DEPS:]
     # Pass 1 (by id, sequential): the largest reach without the global term, and the largest
     # radius plus brake-future length (the global term: it bounds the reach any agent needs).
     big = 0.0
@@ -504,19 +596,41 @@ def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_
                                      time_step)
         big = max(big, radius[i] + e_len)
         base_max = max(base_max, b_i)
-    # Cells as large as the largest reach: every agent's neighbours lie in the 3 x 3 cells
-    # around it (range_scan).
-    h = (base_max + big) * (1.0 + _REACH_REL) + _REACH_ABS
-    x0, x1, y0, y1 = _bounding_box(positions)
-    h = max(h, max(x1 - x0, y1 - y0) / 2.0**30)
-    order, sx, sy, scx, scy, cell_start, params, iparams, table = build_grid_into(
-        positions, h, iwork, fwork
-    )
+    if n <= _BRUTE_MAX:
+        order = iwork[0:n]
+        scx = iwork[n:2 * n]
+        scy = iwork[2 * n:3 * n]
+        cell_start = iwork[3 * n:3 * n + 2]
+        table = iwork[3 * n + 2:3 * n + 4]
+        iparams = iwork[3 * n + 4:3 * n + 7]
+        sx = fwork[0]
+        sy = fwork[1]
+        for i in range(n):
+            order[i] = i
+            scx[i] = 0
+            scy[i] = 0
+            sx[i] = positions[i, 0]
+            sy[i] = positions[i, 1]
+        cell_start[0] = 0
+        cell_start[1] = n
+        table[0] = -1
+        table[1] = -1
+        iparams[0] = 1
+        iparams[1] = 1
+        iparams[2] = 0
+    else:
+        # Cells as large as the largest reach: every agent's neighbours lie in the 3 x 3
+        # cells around it (range_scan).
+        h = (base_max + big) * (1.0 + _REACH_REL) + _REACH_ABS
+        x0, x1, y0, y1 = _bounding_box(positions)
+        h = max(h, max(x1 - x0, y1 - y0) / 2.0**30)
+        order, sx, sy, scx, scy, cell_start, _, iparams, table = build_grid_into(
+            positions, h, iwork, fwork
+        )
     # Pass 2 (by sorted slot): the agent data in grid order (the reach recomputed from it:
     # cheaper than storing it by id and gathering it).
     sv = fwork
     for s in range(n):
-        visit[s] = s
         i = order[s]
         vx = velocities[i, 0]
         vy = velocities[i, 1]
@@ -537,7 +651,8 @@ def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_
         sv[_EY, s] = ey
         sv[_RHO, s] = (b_i + big) * (1.0 + _REACH_REL) + _REACH_ABS
         sv[_RHO_OBST, s] = bo_i * (1.0 + _REACH_REL) + _REACH_ABS
-    return order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv
+    return (order, sx, sy, scx, scy, cell_start, iparams, table, visit, n_deps, deps, pwork,
+            sv)
 
 
 @njit(**KERNEL_FLAGS)
@@ -601,124 +716,204 @@ def range_scan(s, range_sq, sx, sy, scx, scy, cell_start, iparams, table, slots,
 
 
 @njit(**KERNEL_FLAGS)
-def _safety_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparams, table,
-                  visit, sv, ob_point, ob_next, ob_tree_vertex, ob_tree_left,
-                  ob_tree_right, out, changed):
-    """The agents in sorted slots ``visit[c * _CHUNK:(c + 1) * _CHUNK]``: neighbours,
-    constraints, final velocity into ``out[i]``, and ``changed[i]`` (1 if altered).
+def _own_limits_fail(sv, s, time_step):
+    """True when slot ``s``'s proposal breaks its speed (or acceleration) limit (beyond the
+    documented rounding tolerance)."""
+    qx = sv[_QX, s]
+    qy = sv[_QY, s]
+    speed = sv[_SPEED, s]
+    accel = sv[_ACC, s]
+    if qx * qx + qy * qy > speed * speed * (1.0 + _LIMIT_TOL):
+        return True
+    if accel < np.inf:
+        lim = accel * time_step
+        return (qx - sv[_VX, s]) ** 2 + (qy - sv[_VY, s]) ** 2 > lim * lim * (1.0 + _LIMIT_TOL)
+    return False
 
-    Cheap path first: the proposal is checked against each constraint as it is computed, and
-    only an agent whose proposal fails one gets its constraint table built and solved.
+
+@njit(**KERNEL_FLAGS)
+def _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, table, sv,
+                 ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, ok, deps,
+                 n_deps, out):
+    """Check phase for the sorted slots ``c * _CHUNK .. (c + 1) * _CHUNK - 1``.
+
+    Per agent ``i`` (by id): ``out[i]`` = its proposal, ``ok[i]`` and its dependencies
+    ``deps[i, :n_deps[i]]`` (agent ids): for each neighbour whose conservative check ``C_ij``
+    fails, the exact check ``E_ij`` on the two proposals (first-order pairs only) either
+    holds (``i`` depends on ``j``) or not (``ok[i] = False``); an obstacle edge whose
+    conservative check fails needs its exact check (first order); own limits must hold.
+    Nothing is solved here.
     """
     n = order.shape[0]
     m = ob_point.shape[0]
-    v0 = c * _CHUNK
-    v1 = min(n, v0 + _CHUNK)
-    k_buf = _K
-    nbr = np.empty(k_buf, dtype=np.int64)
-    cons = np.empty((k_buf + m, 3))
-    lines = np.empty((k_buf + m + 1, 4))
+    s0 = c * _CHUNK
+    s1 = min(n, s0 + _CHUNK)
+    nbr = np.empty(_K, dtype=np.int64)
     ob_dist = np.empty(max(m, 1))
     ob_id = np.empty(max(m, 1), dtype=np.int64)
     ob_stack = np.empty(m + 1, dtype=np.int64)
-    res = np.empty((_CHUNK, 3))
-    for v in range(v0, v1):
-        row = v - v0
-        s = visit[v]
+    for s in range(s0, s1):
+        i = order[s]
+        qx = sv[_QX, s]
+        qy = sv[_QY, s]
+        out[i, 0] = qx
+        out[i, 1] = qy
+        n_deps[i] = 0
+        if _own_limits_fail(sv, s, time_step):
+            ok[i] = False
+            continue
         px = sx[s]
         py = sy[s]
         ex = sv[_EX, s]
         ey = sv[_EY, s]
         rad = sv[_RAD, s]
-        qx = sv[_QX, s]
-        qy = sv[_QY, s]
-        vx = sv[_VX, s]
-        vy = sv[_VY, s]
-        speed = sv[_SPEED, s]
         accel = sv[_ACC, s]
-        me = order[s]
+        first = not accel < np.inf
+        k_q = time_step
+        if not first:
+            k_q = time_step + math.sqrt(qx * qx + qy * qy) / (2.0 * accel)
         r_sq = sv[_RHO, s] * sv[_RHO, s]
         k_n = range_scan(s, r_sq, sx, sy, scx, scy, cell_start, iparams, table, nbr,
                          nbr.shape[0])
         if k_n > nbr.shape[0]:
             # More agents in reach than the buffer holds: grow it and scan again.
             nbr = np.empty(k_n, dtype=np.int64)
-            cons = np.empty((k_n + m, 3))
-            lines = np.empty((k_n + m + 1, 4))
             range_scan(s, r_sq, sx, sy, scx, scy, cell_start, iparams, table, nbr, k_n)
-        # ---- cheap path: is the proposal admissible?
-        k_q = time_step
-        if accel < np.inf:
-            k_q = time_step + math.sqrt(qx * qx + qy * qy) / (2.0 * accel)
-        bad = qx * qx + qy * qy > speed * speed * (1.0 + _LIMIT_TOL)
-        if not bad and accel < np.inf:
-            lim = accel * time_step
-            bad = (qx - vx) ** 2 + (qy - vy) ** 2 > lim * lim * (1.0 + _LIMIT_TOL)
+        good = True
+        nd = 0
         k = 0
-        while not bad and k < k_n:
+        while good and k < k_n:
             t = nbr[k]
-            ok, nx, ny, beta = pair_constraint(
-                px, py, ex, ey, rad, sx[t], sy[t], sv[_EX, t], sv[_EY, t], sv[_RAD, t],
-                me < order[t],
-            )
-            if ok and (nx * qx + ny * qy) * k_q > beta:
-                bad = True
             k += 1
-        k_o = 0
-        if m > 0:
+            j = order[t]
+            fine, nx, ny, beta = pair_constraint(
+                px, py, ex, ey, rad, sx[t], sy[t], sv[_EX, t], sv[_EY, t], sv[_RAD, t], i < j,
+            )
+            if not fine or (nx * qx + ny * qy) * k_q <= beta:
+                continue
+            # C_ij fails: the exact check on both proposals (first-order pairs), canonical
+            # order (lower id first).
+            holds = False
+            if not (first and not sv[_ACC, t] < np.inf):
+                pass
+            elif i < j:
+                holds = exact_pair(px, py, qx, qy, sx[t], sy[t], sv[_QX, t], sv[_QY, t],
+                                   rad + sv[_RAD, t], time_step)
+            else:
+                holds = exact_pair(sx[t], sy[t], sv[_QX, t], sv[_QY, t], px, py, qx, qy,
+                                   sv[_RAD, t] + rad, time_step)
+            if not holds or nd == _K_DEPS:
+                good = False
+            else:
+                deps[i, nd] = j
+                nd += 1
+        if good and m > 0:
             r_o = sv[_RHO_OBST, s]
             k_o = obstacle_edges_near(px, py, r_o * r_o, ob_point, ob_next, ob_tree_vertex,
                                       ob_tree_left, ob_tree_right, ob_dist, ob_id, ob_stack)
             k = 0
-            while not bad and k < k_o:
+            while good and k < k_o:
                 o1 = ob_id[k]
                 o2 = ob_next[o1]
-                ok, nx, ny, beta = edge_constraint(
+                k += 1
+                fine, nx, ny, beta = edge_constraint(
                     px, py, ex, ey, rad, ob_point[o1, 0], ob_point[o1, 1], ob_point[o2, 0],
                     ob_point[o2, 1],
                 )
-                if ok and (nx * qx + ny * qy) * k_q > beta:
-                    bad = True
-                k += 1
-        if not bad:
-            res[row, 0] = qx
-            res[row, 1] = qy
-            res[row, 2] = 0.0
-            continue
-        # ---- the proposal fails: all constraints, then the projection
+                if not fine or (nx * qx + ny * qy) * k_q <= beta:
+                    continue
+                good = first and exact_edge(px, py, qx, qy, rad, ob_point[o1, 0],
+                                            ob_point[o1, 1], ob_point[o2, 0], ob_point[o2, 1],
+                                            time_step)
+        ok[i] = good
+        n_deps[i] = nd
+
+
+@njit(**KERNEL_FLAGS)
+def _sort_by_position(slots, k, sx, sy):
+    """Insertion-sort ``slots[:k]`` by position (x, then y, then slot): the projection's
+    constraint order, and so its rounding, then depends on where the neighbours are, not on
+    their ids or on the grid."""
+    for a in range(1, k):
+        t = slots[a]
+        x = sx[t]
+        y = sy[t]
+        b = a - 1
+        while b >= 0:
+            u = slots[b]
+            if sx[u] < x or (sx[u] == x and (sy[u] < y or (sy[u] == y and u < t))):
+                break
+            slots[b + 1] = u
+            b -= 1
+        slots[b + 1] = t
+
+
+@njit(**KERNEL_FLAGS)
+def _project_chunk(c, n_rej, visit, time_step, order, sx, sy, scx, scy, cell_start, iparams,
+                   table, sv, ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right,
+                   out, changed):
+    """Projection phase for the rejected agents in sorted slots ``visit[c * _CHUNK:(c + 1) *
+    _CHUNK]`` (``visit[:n_rej]``): all their conservative constraints, then the closest
+    admissible velocity into ``out[i]`` and ``changed[i]``."""
+    m = ob_point.shape[0]
+    v0 = c * _CHUNK
+    v1 = min(n_rej, v0 + _CHUNK)
+    nbr = np.empty(_K, dtype=np.int64)
+    cons = np.empty((_K + m, 3))
+    lines = np.empty((_K + m + 1, 4))
+    ob_dist = np.empty(max(m, 1))
+    ob_id = np.empty(max(m, 1), dtype=np.int64)
+    ob_stack = np.empty(m + 1, dtype=np.int64)
+    for v in range(v0, v1):
+        s = visit[v]
+        i = order[s]
+        px = sx[s]
+        py = sy[s]
+        ex = sv[_EX, s]
+        ey = sv[_EY, s]
+        rad = sv[_RAD, s]
+        r_sq = sv[_RHO, s] * sv[_RHO, s]
+        k_n = range_scan(s, r_sq, sx, sy, scx, scy, cell_start, iparams, table, nbr,
+                         nbr.shape[0])
+        if k_n > nbr.shape[0]:
+            nbr = np.empty(k_n, dtype=np.int64)
+            cons = np.empty((k_n + m, 3))
+            lines = np.empty((k_n + m + 1, 4))
+            range_scan(s, r_sq, sx, sy, scx, scy, cell_start, iparams, table, nbr, k_n)
+        _sort_by_position(nbr, k_n, sx, sy)
         n_cons = 0
         for k in range(k_n):
             t = nbr[k]
-            ok, nx, ny, beta = pair_constraint(
+            fine, nx, ny, beta = pair_constraint(
                 px, py, ex, ey, rad, sx[t], sy[t], sv[_EX, t], sv[_EY, t], sv[_RAD, t],
-                me < order[t],
+                i < order[t],
             )
-            if ok:
+            if fine:
                 cons[n_cons, 0] = nx
                 cons[n_cons, 1] = ny
                 cons[n_cons, 2] = beta
                 n_cons += 1
-        for k in range(k_o):
-            o1 = ob_id[k]
-            o2 = ob_next[o1]
-            ok, nx, ny, beta = edge_constraint(
-                px, py, ex, ey, rad, ob_point[o1, 0], ob_point[o1, 1], ob_point[o2, 0],
-                ob_point[o2, 1],
-            )
-            if ok:
-                cons[n_cons, 0] = nx
-                cons[n_cons, 1] = ny
-                cons[n_cons, 2] = beta
-                n_cons += 1
-        ch, x, y = solve_agent(cons, n_cons, vx, vy, qx, qy, speed, accel, time_step, lines)
-        res[row, 0] = x
-        res[row, 1] = y
-        res[row, 2] = 1.0 if ch else 0.0
-    for v in range(v0, v1):
-        i = order[visit[v]]
-        out[i, 0] = res[v - v0, 0]
-        out[i, 1] = res[v - v0, 1]
-        changed[i] = res[v - v0, 2] != 0.0
+        if m > 0:
+            r_o = sv[_RHO_OBST, s]
+            k_o = obstacle_edges_near(px, py, r_o * r_o, ob_point, ob_next, ob_tree_vertex,
+                                      ob_tree_left, ob_tree_right, ob_dist, ob_id, ob_stack)
+            for k in range(k_o):
+                o1 = ob_id[k]
+                o2 = ob_next[o1]
+                fine, nx, ny, beta = edge_constraint(
+                    px, py, ex, ey, rad, ob_point[o1, 0], ob_point[o1, 1], ob_point[o2, 0],
+                    ob_point[o2, 1],
+                )
+                if fine:
+                    cons[n_cons, 0] = nx
+                    cons[n_cons, 1] = ny
+                    cons[n_cons, 2] = beta
+                    n_cons += 1
+        ch, x, y = solve_agent(cons, n_cons, sv[_VX, s], sv[_VY, s], sv[_QX, s], sv[_QY, s],
+                               sv[_SPEED, s], sv[_ACC, s], time_step, lines)
+        out[i, 0] = x
+        out[i, 1] = y
+        changed[i] = ch
 
 
 @njit(**PARALLEL_FLAGS)
@@ -726,6 +921,11 @@ def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel
                   ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, serial,
                   out, changed, iwork, fwork):
     """The safety layer for all agents (callable from numba code).
+
+    Three phases: the checks (parallel over chunks of agents in grid order: own limits,
+    conservative checks, exact checks where those fail, dependencies), the accepted set
+    (:func:`orcaform.safety_protocol.accepted_set`, serial) and the projection of the
+    rejected agents (parallel over chunks of them).
 
     Parameters
     ----------
@@ -741,7 +941,7 @@ def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel
     serial : bool
         Run the chunks in a plain loop (small crowds, one thread) instead of ``prange``.
     out : (n, 2) float64
-        Output: final velocities (``out[i] == proposals[i]`` bit for bit when unchanged).
+        Output: final velocities (``out[i] == proposals[i]`` bit for bit when accepted).
     changed : (n,) bool
         Output: True where the filter altered the proposal.
     iwork : (>= safety_work_size(n),) int64
@@ -751,20 +951,49 @@ def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel
     n = positions.shape[0]
     if n == 0:
         return
-    (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit,
+    (order, sx, sy, scx, scy, cell_start, iparams, table, visit, n_deps, deps, pwork,
      sv) = _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
-                   iwork, fwork)
+                  iwork, fwork)
+    ok = np.empty(n, dtype=np.bool_)
     n_chunks = (n + _CHUNK - 1) // _CHUNK
     if serial:
         for c in range(n_chunks):
-            _safety_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparams,
-                          table, visit, sv, ob_point, ob_next, ob_tree_vertex,
-                          ob_tree_left, ob_tree_right, out, changed)
+            _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, table, sv,
+                         ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, ok,
+                         deps, n_deps, out)
     else:
         for c in prange(n_chunks):
-            _safety_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, params, iparams,
-                          table, visit, sv, ob_point, ob_next, ob_tree_vertex,
-                          ob_tree_left, ob_tree_right, out, changed)
+            _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, table, sv,
+                         ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, ok,
+                         deps, n_deps, out)
+    # The cheap path: every agent passed its checks without needing a neighbour.
+    quiet = True
+    for i in range(n):
+        changed[i] = False
+        if not ok[i] or n_deps[i] != 0:
+            quiet = False
+    if quiet:
+        return
+    accepted = np.empty(n, dtype=np.bool_)
+    accepted_set(ok, deps, n_deps, accepted, pwork)
+    n_rej = 0
+    for s in range(n):
+        if not accepted[order[s]]:
+            visit[n_rej] = s
+            n_rej += 1
+    if n_rej == 0:
+        return
+    r_chunks = (n_rej + _CHUNK - 1) // _CHUNK
+    if serial or r_chunks == 1:
+        for c in range(r_chunks):
+            _project_chunk(c, n_rej, visit, time_step, order, sx, sy, scx, scy, cell_start,
+                           iparams, table, sv, ob_point, ob_next, ob_tree_vertex,
+                           ob_tree_left, ob_tree_right, out, changed)
+    else:
+        for c in prange(r_chunks):
+            _project_chunk(c, n_rej, visit, time_step, order, sx, sy, scx, scy, cell_start,
+                           iparams, table, sv, ob_point, ob_next, ob_tree_vertex,
+                           ob_tree_left, ob_tree_right, out, changed)
 
 
 # --------------------------------------------------------------------------- Python tier
