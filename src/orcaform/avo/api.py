@@ -227,13 +227,9 @@ def _run(pos, vel, pref, params) -> np.ndarray:
                     iwork, fwork)
         return out
     # Chunks handed out dynamically (a preempted thread does not hold up the others).
-    before = numba.get_parallel_chunksize()
-    numba.set_parallel_chunksize(1)
-    try:
+    with numba.parallel_chunksize(1):
         _avo_driver(pos, vel, pref, rad, speed, acc, delta, nd, kmax, tau, dt, False, out,
                     iwork, fwork)
-    finally:
-        numba.set_parallel_chunksize(before)
     return out
 
 

@@ -536,15 +536,11 @@ def _run(args: tuple, stage: int) -> np.ndarray:
         return out
     # Hand out the chunks dynamically: a thread that the OS preempts (a busy machine) then
     # does not hold up the others; the answer does not depend on the schedule.
-    before = numba.get_parallel_chunksize()
-    numba.set_parallel_chunksize(1)
-    try:
+    with numba.parallel_chunksize(1):
         _orca_driver(
             pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, *obstacles.kernel_args(),
             stage, out, iwork, fwork,
         )
-    finally:
-        numba.set_parallel_chunksize(before)
     return out
 
 

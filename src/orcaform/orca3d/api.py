@@ -207,13 +207,9 @@ def _run(pos, vel, pref, params: tuple, stage: int) -> np.ndarray:
         return out
     # Hand out chunks dynamically (a preempted thread does not hold up the others); the
     # answer does not depend on the schedule.
-    before = numba.get_parallel_chunksize()
-    numba.set_parallel_chunksize(1)
-    try:
+    with numba.parallel_chunksize(1):
         _driver_parallel(pos, vel, pref, rad, speed, nd, kmax, tau, tau_obst, dt, spheres,
                          boxes, stage, out)
-    finally:
-        numba.set_parallel_chunksize(before)
     return out
 
 
