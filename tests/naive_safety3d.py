@@ -23,7 +23,7 @@ EXACT_TOL = 1e-12  # the exact checks accept a swept distance >= R (1 - 1e-12)
 LIMIT_TOL = 1e-9  # |v|^2 <= s^2 (1 + 1e-9)
 REACH_REL = 1e-9
 REACH_ABS = 1e-9
-K_DEP = 16  # dependency slots per agent; more => projected
+K_DEP = 8  # dependency slots per agent (docs/safety.md); more => projected
 # A candidate of the enumeration counts as admissible when it violates no constraint by more
 # than this (relative to the velocity scale): candidates come out of small linear solves and
 # lie on their planes to a few ulps.

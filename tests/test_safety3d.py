@@ -366,3 +366,27 @@ def test_brute_force_and_grid_find_the_same_pairs(seed):
     # (the projections see their half-spaces in another order: the LP rounds differently)
     np.testing.assert_allclose(res[0][0], res[1][0], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(res[0][0][~res[0][1]], Q[~res[0][1]])
+
+
+@settings(max_examples=40)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 120), st.floats(2.0, 15.0),
+       st.floats(0.0, 0.8))
+def test_a_planar_crowd_padded_with_z_0_is_the_2d_layer(seed, n, spread, overlap):
+    """The same protocol and the same first-order checks in both dimensions: a planar crowd
+    (z = 0 everywhere, proposals in the plane) keeps exactly the proposals the 2-D layer
+    keeps, and the projections agree (RVO2's 2-D LP and RVO2-3D's 3-D LP find the same
+    closest point; the 3-D one stays in the plane)."""
+    from orcaform.safety import safe_velocities
+
+    P, Q, dt, radius, speed, *_ = _scene(seed, n, spread, overlap, 0, 0, 1.0)
+    P[:, 2] = 0.0
+    Q[:, 2] = 0.0
+    out3, ch3 = safe_velocities3(P, Q, time_step=dt, radius=radius, max_speed=speed,
+                                 return_changed=True)
+    out2, ch2 = safe_velocities(P[:, :2], np.zeros((P.shape[0], 2)), Q[:, :2], time_step=dt,
+                                radius=radius, max_speed=speed, return_changed=True)
+    np.testing.assert_array_equal(ch3, ch2)
+    np.testing.assert_array_equal(out3[~ch3, :2], out2[~ch2])
+    # (both LPs are exact to a few ulps on half-spaces tightened by the same 1e-13)
+    np.testing.assert_allclose(out3[:, :2], out2, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out3[:, 2], 0.0, rtol=0, atol=1e-15)

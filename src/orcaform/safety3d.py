@@ -53,20 +53,23 @@ from .orca3d.neighbors import _bounding_box3, _find_cell, build_grid3
 from .orca3d.obstacles import Obstacles3D
 
 # Dimension-free constants shared with the planar layer (docs/safety.md explains each):
-# the relative tolerance on |v|^2 <= s^2 of an accepted proposal, the gap margin that keeps
-# touching agents a hair apart, the tightening of the LP's half-spaces, the reach slack.
-from .safety import _GAP_MARGIN, _LIMIT_TOL, _MARGIN, _REACH_ABS, _REACH_REL
+# the exact checks' relative tolerance (a swept distance >= R (1 - 1e-12) passes), the
+# relative tolerance on |v|^2 <= s^2 of an accepted proposal, the gap margin that keeps
+# touching agents a hair apart, the dependency slots per agent (more => projected, always
+# safe), the tightening of the LP's half-spaces, the reach slack.
+from .safety import (
+    _EXACT_TOL,
+    _GAP_MARGIN,
+    _K_DEPS,
+    _LIMIT_TOL,
+    _MARGIN,
+    _REACH_ABS,
+    _REACH_REL,
+)
 from .safety_protocol import accepted_set
 
 __all__ = ["SafetyFilter3D", "safe_velocities3", "safety3_driver"]
 
-# Relative tolerance of the exact checks (swept distance >= R (1 - 1e-12)): the proposals of
-# two agents that pass each other exactly touching (ORCA's answers lie on the boundary of the
-# velocity obstacle) are accepted despite the rounding of the distance computation (~1e-16).
-_EXACT_TOL = 1e-12
-# Dependency slots per agent (an agent with more close-and-closing neighbours whose exact
-# check holds is projected: always safe).
-_K_DEP = 16
 # Agents per parallel work item.
 _CHUNK = 64
 # Below this many agents the driver runs its chunks serially.
@@ -820,7 +823,7 @@ def safety3_driver(positions, proposals, radius, max_speed, time_step, spheres, 
         reach_s[s] = reach[i]
         reach_o_s[s] = reach_o[i]
     ok = np.empty(n, dtype=np.bool_)
-    deps = np.empty((n, _K_DEP), dtype=np.int64)
+    deps = np.empty((n, _K_DEPS), dtype=np.int64)
     n_deps = np.empty(n, dtype=np.int64)
     n_chunks = (n + _CHUNK - 1) // _CHUNK
     if serial:
@@ -831,6 +834,19 @@ def safety3_driver(positions, proposals, radius, max_speed, time_step, spheres, 
         for c in prange(n_chunks):
             _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, scell,
                          cell_start, table, ncell, brute, spheres, boxes, ok, deps, n_deps)
+    # The cheap path: every agent passed its checks without needing a neighbour.
+    quiet = True
+    for i in range(n):
+        if not ok[i] or n_deps[i] != 0:
+            quiet = False
+            break
+    if quiet:
+        for i in range(n):
+            out[i, 0] = proposals[i, 0]
+            out[i, 1] = proposals[i, 1]
+            out[i, 2] = proposals[i, 2]
+            changed[i] = False
+        return 0
     accepted = changed  # written as "accepted", then inverted below
     n_edges = 0
     for i in range(n):
@@ -888,12 +904,9 @@ def _run(pos: np.ndarray, prop: np.ndarray, rad: np.ndarray, speed: np.ndarray, 
     if serial:
         safety3_driver(pos, prop, rad, speed, dt, spheres, boxes, True, brute, out, changed)
         return out, changed
-    before = numba.get_parallel_chunksize()
-    numba.set_parallel_chunksize(1)
-    try:
+    # Hand out chunks dynamically (the answer does not depend on the schedule).
+    with numba.parallel_chunksize(1):
         safety3_driver(pos, prop, rad, speed, dt, spheres, boxes, False, brute, out, changed)
-    finally:
-        numba.set_parallel_chunksize(before)
     return out, changed
 
 
