@@ -43,6 +43,9 @@ STAGE_FULL = 3
 
 # Agents per parallel work item: scratch is allocated once per chunk.
 _CHUNK = 64
+# Up to this many agents the serial driver scans every pair instead of building a grid
+# (_orca_tiny_into; the grid is a single cell up to neighbors._SMALL_CROWD = 32 anyway).
+_TINY_CROWD = 32
 # Below this many agents the serial driver is used (starting threads costs more than it saves).
 _PARALLEL_MIN_AGENTS = 512
 # Rows of the float workspace (11, n): 0, 1 are the sorted positions (the grid's sx, sy), the
@@ -252,6 +255,21 @@ def _orca_serial_into(
     n = positions.shape[0]
     if n == 0:
         return
+    if n <= _TINY_CROWD:
+        if scratch is None:
+            k_cap = 0
+            for i in range(n):
+                k_cap = max(k_cap, min(max_neighbors[i], n - 1))
+            own = _chunk_scratch(k_cap, ob_point.shape[0])
+        else:
+            own = scratch
+        _orca_tiny_into(
+            positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
+            max_neighbors, time_horizon, time_horizon_obst, time_step,
+            ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+            ob_tree_right, stage, out, own,
+        )
+        return
     (order, sx, sy, scx, scy, cell_start, params, iparams, table, visit, sv, skm,
      k_cap) = _setup(positions, velocities, pref_velocities, radius, max_speed, neighbor_dist,
                      max_neighbors, time_horizon, time_horizon_obst, iwork, fwork)
@@ -267,6 +285,116 @@ def _orca_serial_into(
             ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
             ob_tree_right, stage, out, own,
         )
+
+
+@njit(**INLINE_FLAGS)
+def _orca_tiny_into(
+    positions, velocities, pref_velocities, radius, max_speed, neighbor_dist, max_neighbors,
+    time_horizon, time_horizon_obst, time_step,
+    ob_point, ob_direction, ob_next, ob_prev, ob_convex, ob_tree_vertex, ob_tree_left,
+    ob_tree_right, stage, out, scratch,
+):
+    """The serial step for a handful of agents (``n <= _TINY_CROWD``): no grid.
+
+    For so few agents the grid is one cell holding everybody (``choose_cell_size``), so its
+    query already scans every pair; what costs is the set-up around it (the grid build, the
+    copies into grid order, array views and their reference counts: for paper-1's 4 agents
+    1.3 us of a 1.4 us step).  Here each agent scans the others by id and keeps the same list
+    as :func:`orcaform.orca.neighbors._query_slots` -- the ``max_neighbors`` nearest with a
+    squared distance strictly below ``neighbor_dist**2``, sorted by (squared distance, id),
+    the search radius shrinking to the farthest entry once the list is full -- and then does
+    :func:`_orca_chunk`'s per-agent work (obstacle lines, agent lines in list order, LP2,
+    LP3) on the state read where it is.  The same operations on the same numbers, so the
+    results are those of the grid path bit for bit (``tests/test_orca_tiny.py`` checks it on
+    random crowds, ties and obstacles included).  The selection and the per-agent work are
+    written out here rather than shared through helpers: an inlined helper that takes arrays
+    pays reference counts on every call, which made the grid path 35 % slower at 100 000
+    agents when it called them per candidate and per agent.  About 0.4 us per paper-1 step.
+    """
+    n = positions.shape[0]
+    m = ob_point.shape[0]
+    nbr_slot, nbr_dsq, nbr_count, lines, proj_lines, ob_dist, ob_id, ob_stack, res = scratch
+    inv_time_step = 1.0 / time_step
+    for s in range(n):
+        range_sq = neighbor_dist[s] * neighbor_dist[s]
+        max_nbrs = min(max_neighbors[s], n - 1)
+        px = positions[s, 0]
+        py = positions[s, 1]
+        count = 0
+        if max_nbrs > 0 and range_sq > 0.0:
+            cur_sq = range_sq
+            for t in range(n):
+                if t == s:
+                    continue
+                dx = px - positions[t, 0]
+                dy = py - positions[t, 1]
+                d = dx * dx + dy * dy
+                if d > cur_sq:
+                    continue
+                if count < max_nbrs:
+                    if not d < range_sq:
+                        continue
+                    pos = count
+                    count += 1
+                else:
+                    last_d = nbr_dsq[0, max_nbrs - 1]
+                    if not (d < last_d or (d == last_d and t < nbr_slot[0, max_nbrs - 1])):
+                        continue
+                    pos = max_nbrs - 1
+                # insertion sort by (squared distance, id)
+                while pos > 0:
+                    pd = nbr_dsq[0, pos - 1]
+                    if d < pd or (d == pd and t < nbr_slot[0, pos - 1]):
+                        nbr_dsq[0, pos] = pd
+                        nbr_slot[0, pos] = nbr_slot[0, pos - 1]
+                        pos -= 1
+                    else:
+                        break
+                nbr_dsq[0, pos] = d
+                nbr_slot[0, pos] = t
+                if count == max_nbrs:
+                    cur_sq = nbr_dsq[0, max_nbrs - 1]
+        if stage == 1:
+            out[s, 0] = count
+            out[s, 1] = 0.0
+            continue
+        vx = velocities[s, 0]
+        vy = velocities[s, 1]
+        rad = radius[s]
+        speed = max_speed[s]
+        n_obst = 0
+        if m > 0:
+            n_obst = obstacle_orca_lines(
+                px, py, vx, vy, rad, time_horizon_obst[s], speed,
+                ob_point, ob_direction, ob_next, ob_prev, ob_convex,
+                ob_tree_vertex, ob_tree_left, ob_tree_right,
+                ob_dist, ob_id, ob_stack, lines,
+            )
+        n_lines = n_obst
+        inv_tau = 1.0 / time_horizon[s]
+        for k in range(count):
+            t = nbr_slot[0, k]
+            ok, lpx, lpy, ldx, ldy = agent_orca_line(
+                px, py, vx, vy, rad, positions[t, 0], positions[t, 1], velocities[t, 0],
+                velocities[t, 1], radius[t], inv_tau, inv_time_step,
+            )
+            if ok:
+                lines[n_lines, 0] = lpx
+                lines[n_lines, 1] = lpy
+                lines[n_lines, 2] = ldx
+                lines[n_lines, 3] = ldy
+                n_lines += 1
+        if stage == 2:
+            out[s, 0] = n_lines
+            out[s, 1] = 0.0
+            continue
+        fail, rx, ry = linear_program2(
+            lines, n_lines, speed, pref_velocities[s, 0], pref_velocities[s, 1], False
+        )
+        if fail < n_lines:
+            rx, ry = linear_program3(lines, n_lines, n_obst, fail, speed, rx, ry, proj_lines)
+        out[s, 0] = rx
+        out[s, 1] = ry
 
 
 @njit(**KERNEL_FLAGS)
