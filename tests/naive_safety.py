@@ -114,7 +114,8 @@ def edge_row(i, P, V, radius, accel, dt, a, b):
 
 def exact_pair(i, j, P, Q, radius, dt):
     """E_ij as documented: on the two proposals, lower id first; the swept distance is the
-    distance from the origin to the relative segment [d, d + w dt]."""
+    distance from the origin to the relative segment [d, d + w dt], and a pair that starts
+    apart must end the step (1 + GAP_MARGIN) (r_i + r_j) apart."""
     lo, hi = (i, j) if i < j else (j, i)
     d = P[hi] - P[lo]
     w = Q[hi] - Q[lo]
@@ -122,20 +123,9 @@ def exact_pair(i, j, P, Q, radius, dt):
     if float(d @ d) < R * R:
         return float(d @ w) >= 0.0
     near = _point_segment(np.zeros(2), d, w * dt)
-    return float(near @ near) >= (R * (1 - EXACT_TOL)) ** 2
-
-
-def exact_edge(p, q, r, dt, a, b):
-    """The exact obstacle check as documented."""
-    c = _point_segment(p, a, b - a)
-    off = p - c
-    if float(off @ off) < r * r:
-        return float(off @ off) > 0.0 and float(off @ q) >= 0.0
-    pair = closest(p, q * dt, a, b - a)
-    if pair is None:
-        return False
-    gap = pair[1] - pair[0]
-    return float(gap @ gap) >= (r * (1 - EXACT_TOL)) ** 2
+    end = d + w * dt
+    return (float(near @ near) >= (R * (1 - EXACT_TOL)) ** 2
+            and float(end @ end) >= (R * (1 + GAP_MARGIN)) ** 2)
 
 
 def accepted(P, V, Q, dt, radius, speed, accel, edges):
@@ -165,8 +155,7 @@ def accepted(P, V, Q, dt, radius, speed, accel, edges):
             row = edge_row(i, P, V, radius, accel, dt, a, b)
             if row is None or float(row[0] @ q) * k <= row[1]:
                 continue
-            if not (first and exact_edge(P[i], q, radius[i], dt, a, b)):
-                good = False
+            good = False  # obstacles: the conservative rule only
         ok[i] = good and len(deps[i]) <= K_DEPS
     acc = ok.copy()
     while True:

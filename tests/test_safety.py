@@ -398,6 +398,18 @@ def test_exact_check_accepts_grazes_only(eps, kept):
     assert low >= 1.0 * (1 - 1e-12) - ROUND
 
 
+def test_exact_check_wants_the_step_to_end_apart():
+    # The same graze with the closest approach at the end of the step: touching to 1e-16 at
+    # the end is refused (a recorded overlap of a rounding's depth); 1e-6 apart is kept.
+    for eps, kept in ((0.0, False), (1e-6, True)):
+        P, Q, dt = _graze(eps, tau=0.5)
+        out, changed = safe_velocities(P, np.zeros((2, 2)), Q, time_step=dt, radius=0.5,
+                                       max_speed=3.0, return_changed=True)
+        assert changed.tolist() == [False, not kept]
+        end = np.hypot(*(P[1] + out[1] * dt - P[0] - out[0] * dt))
+        assert end >= 1.0 - ROUND
+
+
 def test_a_rejection_travels_along_dependencies():
     # 0 and 1 graze (1 depends on 0 and 0 on 1 only if 0's check fails: 0 is at rest, fine);
     # 2 runs straight into 3 (E fails for both) and 1 also grazes 2: 1 depends on 2, which is
@@ -419,21 +431,20 @@ def test_a_rejection_travels_along_dependencies():
             assert low >= min(1.0 * (1 - 1e-12), d0) - ROUND
 
 
-@pytest.mark.parametrize("radius, kept", [(0.5, True), (0.85, False)])
-def test_exact_check_passes_a_wall_tip(radius, kept):
-    # Moving up past the tip (2, 0) of a wall: the nearest approach is 0.8 m; the conservative
-    # check (the half-plane toward the tip) refuses the step, the exact one accepts it when
-    # the radius is below 0.8 m.
+@pytest.mark.parametrize("radius", [0.5, 0.85])
+def test_obstacles_keep_the_conservative_rule(radius):
+    # Moving up past the tip (2, 0) of a wall: the nearest approach is 0.8 m, but the
+    # conservative check (the half-plane toward the tip) refuses the step, and obstacles have
+    # no exact check (docs/safety.md: measured, it jams Blocks); the answer stays clear.
     wall = Obstacles([np.array([[2.0, 0.0], [6.0, 0.0]])])
     p = np.array([[1.2, -0.8]])
     q = np.array([[0.0, 1.6]])
     out, changed = safe_velocities(p, q, q, time_step=1.0, radius=radius, max_speed=2.0,
                                    obstacles=wall, return_changed=True)
-    assert bool(changed[0]) is not kept
-    if kept:
-        assert out.tobytes() == q.tobytes()
+    assert changed[0]
+    d0 = _point_edge(p[0], np.array([2.0, 0.0]), np.array([6.0, 0.0]))
     assert _path_edge_min(p[0], out[0], np.array([2.0, 0.0]), np.array([6.0, 0.0])) >= \
-        min(radius, 0.8) * (1 - 1e-12) - ROUND
+        min(radius, d0) - ROUND
 
 
 def test_overlapping_pair_may_separate_but_not_approach_exactly():

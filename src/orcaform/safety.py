@@ -24,7 +24,7 @@ half-plane per nearby agent and per nearby obstacle edge.  The rule and its proo
   against ``j``, the exact swept check ``E_ij`` on *both* proposals (canonical order: lower id
   first) may still vouch for the pair: ``min_{t in [0, dt]} |d + t w| >= (r_i + r_j)(1 -
   1e-12)``, or ``d . w >= 0`` for a pair that already overlaps; ``i`` then depends on ``j``
-  keeping its proposal.  Obstacle edges have their own exact check.  The agents that keep
+  keeping its proposal.  Obstacle edges keep the conservative rule.  The agents that keep
   their proposals are the largest set closed under the dependencies
   (:func:`orcaform.safety_protocol.accepted_set`); all others are projected;
 * second order: ``|v - V_i| <= a_i dt`` and ``|v| <= max_speed``.  The set is not convex,
@@ -35,8 +35,7 @@ half-plane per nearby agent and per nearby obstacle edge.  The rule and its proo
 Three tiers, as in :mod:`orcaform.orca.api`:
 
 * serial kernels: :func:`pair_constraint`, :func:`edge_constraint`, :func:`exact_pair`,
-  :func:`exact_edge`, :func:`solve_agent` (one agent), :func:`range_scan` (neighbours in the
-  grid), :func:`_check_chunk` and :func:`_project_chunk` (a chunk of agents in grid order,
+  :func:`solve_agent` (one agent), :func:`range_scan` (neighbours in the grid), :func:`_check_chunk` and :func:`_project_chunk` (a chunk of agents in grid order,
   writing into preallocated output);
 * :func:`safety_driver`, one ``@njit(parallel=True)`` driver with a ``serial`` switch (no
   serial twin), callable from other numba code, in three phases: checks (parallel over
@@ -58,7 +57,7 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import ArrayLike
 
-from .config import KERNEL_FLAGS, PARALLEL_FLAGS
+from .config import INLINE_FLAGS, KERNEL_FLAGS, PARALLEL_FLAGS
 from .errors import InputError
 from .orca.api import _broadcast, _param_array, _scalar, _state_array
 from .orca.lp import linear_program2
@@ -93,10 +92,15 @@ _REACH_ABS = 1e-9
 # Agents are kept this much (relative to r_i + r_j, or r_i for an edge) farther apart than
 # touching, so that the rounding of the position update (~1e-14 m) never shows as an overlap.
 _GAP_MARGIN = 1e-9
-# The exact swept check accepts a pair whose swept distance stays >= (r_i + r_j)(1 - 1e-12)
-# (an edge: r_i (1 - 1e-12)): ORCA's own answers graze (touch to ~1e-16 within a step); the
-# depth this allows cannot accumulate (docs/safety.md, "Exact acceptance").
+# The exact swept check accepts a pair whose swept distance stays >= (r_i + r_j)(1 - 1e-12):
+# ORCA's own answers graze (touch to ~1e-16 within a step); the depth this allows cannot
+# accumulate (docs/safety.md, "Exact acceptance").
 _EXACT_TOL = 1e-12
+# ... and where the pair starts apart the step must *end* at least (r_i + r_j)(1 + 1e-9)
+# apart, the conservative rule's own margin, so that no recorded row shows an overlap (the
+# rounding of the position update is ~1e-14 m; without it Circle records pairs 1e-14 m deep
+# and Blocks 3e-12 m, which the collision metrics count).
+_END_MARGIN = _GAP_MARGIN
 # Dependency slots per agent (neighbours whose conservative check fails and whose exact check
 # holds); an agent with more is projected, which is always safe.
 _K_DEPS = 8
@@ -506,7 +510,8 @@ def exact_pair(ax, ay, aqx, aqy, bx, by, bqx, bqy, rad_sum, time_step):
 
     Call it in the pair's canonical order (agent ``a`` the lower id), so that both agents get
     the same answer bit for bit.  With ``d = P_b - P_a``, ``w = v_b - v_a``, ``R = rad_sum``:
-    if ``|d| >= R`` it holds when ``min_{t in [0, dt]} |d + t w| >= R (1 - 1e-12)``; if the
+    if ``|d| >= R`` it holds when ``min_{t in [0, dt]} |d + t w| >= R (1 - 1e-12)`` and the
+    step ends ``|d + dt w| >= R (1 + 1e-9)`` apart (the conservative rule's margin); if the
     agents already overlap (``|d| < R``) it holds when ``d . w >= 0`` (the distance, convex in
     ``t``, does not decrease over the step).  Squared distances throughout.
     """
@@ -528,39 +533,13 @@ def exact_pair(ax, ay, aqx, aqy, bx, by, bqx, bqy, rad_sum, time_step):
     mx = dx + t * wx
     my = dy + t * wy
     low = rad_sum * (1.0 - _EXACT_TOL)
-    return mx * mx + my * my >= low * low
-
-
-@njit(**KERNEL_FLAGS)
-def exact_edge(px, py, qx, qy, rad, ax, ay, bx, by, time_step):
-    """The exact swept check of a first-order agent at ``p`` with proposal ``q`` against the
-    obstacle edge ``[a, b]``.
-
-    If the agent does not overlap the edge (its distance to it is ``>= rad``) it holds when
-    the swept segment ``[p, p + q dt]`` stays ``>= rad (1 - 1e-12)`` from the edge; if it
-    overlaps it, when the distance does not decrease: ``(p - c) . q >= 0`` with ``c`` the
-    nearest edge point and ``|p - c| > 0`` (the distance to a convex set is convex along a
-    line).
-    """
-    ux = ax - px
-    uy = ay - py
-    fx = bx - ax
-    fy = by - ay
-    _, t0 = closest_points(0.0, 0.0, 0.0, 0.0, ux, uy, fx, fy)
-    cx = ux + t0 * fx
-    cy = uy + t0 * fy
-    c2 = cx * cx + cy * cy
-    if c2 < rad * rad:
-        return c2 > 0.0 and -(cx * qx + cy * qy) >= 0.0
-    sx_ = qx * time_step
-    sy_ = qy * time_step
-    if _crosses(0.0, 0.0, sx_, sy_, ux, uy, fx, fy):
+    if not mx * mx + my * my >= low * low:
         return False
-    s, t = closest_points(0.0, 0.0, sx_, sy_, ux, uy, fx, fy)
-    mx = (ux + t * fx) - s * sx_
-    my = (uy + t * fy) - s * sy_
-    low = rad * (1.0 - _EXACT_TOL)
-    return mx * mx + my * my >= low * low
+    # The step's end keeps the conservative rule's margin (see _END_MARGIN).
+    ex = dx + time_step * wx
+    ey = dy + time_step * wy
+    end = rad_sum * (1.0 + _END_MARGIN)
+    return ex * ex + ey * ey >= end * end
 
 
 # --------------------------------------------------------------------------- the crowd
@@ -716,19 +695,47 @@ def range_scan(s, range_sq, sx, sy, scx, scy, cell_start, iparams, table, slots,
 
 
 @njit(**KERNEL_FLAGS)
-def _own_limits_fail(sv, s, time_step):
-    """True when slot ``s``'s proposal breaks its speed (or acceleration) limit (beyond the
-    documented rounding tolerance)."""
-    qx = sv[_QX, s]
-    qy = sv[_QY, s]
-    speed = sv[_SPEED, s]
-    accel = sv[_ACC, s]
+def _own_limits_fail(qx, qy, vx, vy, speed, accel, time_step):
+    """True when a proposal ``q`` breaks its speed (or, from ``V``, acceleration) limit beyond
+    the documented rounding tolerance."""
     if qx * qx + qy * qy > speed * speed * (1.0 + _LIMIT_TOL):
         return True
     if accel < np.inf:
         lim = accel * time_step
-        return (qx - sv[_VX, s]) ** 2 + (qy - sv[_VY, s]) ** 2 > lim * lim * (1.0 + _LIMIT_TOL)
+        return (qx - vx) ** 2 + (qy - vy) ** 2 > lim * lim * (1.0 + _LIMIT_TOL)
     return False
+
+
+@njit(**INLINE_FLAGS)
+def _all_clear(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+               reach):
+    """The cheap path for a few agents and no obstacles: True when every proposal keeps its
+    own limits and no agent has another within its reach (then every check passes and the
+    layer changes nothing).  All pairs, ``O(n^2)``; ``reach`` (n,) is scratch."""
+    n = positions.shape[0]
+    big = 0.0
+    for i in range(n):
+        qx = proposals[i, 0]
+        qy = proposals[i, 1]
+        vx = velocities[i, 0]
+        vy = velocities[i, 1]
+        if _own_limits_fail(qx, qy, vx, vy, max_speed[i], max_accel[i], time_step):
+            return False
+        b_i, _, _, _, e_len = _reach(vx, vy, qx, qy, radius[i], max_speed[i], max_accel[i],
+                                     time_step)
+        big = max(big, radius[i] + e_len)
+        reach[i] = b_i
+    for i in range(n):
+        reach[i] = (reach[i] + big) * (1.0 + _REACH_REL) + _REACH_ABS
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = positions[i, 0] - positions[j, 0]
+            dy = positions[i, 1] - positions[j, 1]
+            d_sq = dx * dx + dy * dy
+            rho = max(reach[i], reach[j])
+            if d_sq < rho * rho:
+                return False
+    return True
 
 
 @njit(**KERNEL_FLAGS)
@@ -741,7 +748,7 @@ def _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, tab
     ``deps[i, :n_deps[i]]`` (agent ids): for each neighbour whose conservative check ``C_ij``
     fails, the exact check ``E_ij`` on the two proposals (first-order pairs only) either
     holds (``i`` depends on ``j``) or not (``ok[i] = False``); an obstacle edge whose
-    conservative check fails needs its exact check (first order); own limits must hold.
+    conservative check fails makes ``i`` not ok, and so do broken own limits.
     Nothing is solved here.
     """
     n = order.shape[0]
@@ -759,7 +766,8 @@ def _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, tab
         out[i, 0] = qx
         out[i, 1] = qy
         n_deps[i] = 0
-        if _own_limits_fail(sv, s, time_step):
+        if _own_limits_fail(qx, qy, sv[_VX, s], sv[_VY, s], sv[_SPEED, s], sv[_ACC, s],
+                            time_step):
             ok[i] = False
             continue
         px = sx[s]
@@ -820,11 +828,9 @@ def _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, tab
                     px, py, ex, ey, rad, ob_point[o1, 0], ob_point[o1, 1], ob_point[o2, 0],
                     ob_point[o2, 1],
                 )
-                if not fine or (nx * qx + ny * qy) * k_q <= beta:
-                    continue
-                good = first and exact_edge(px, py, qx, qy, rad, ob_point[o1, 0],
-                                            ob_point[o1, 1], ob_point[o2, 0], ob_point[o2, 1],
-                                            time_step)
+                if fine and (nx * qx + ny * qy) * k_q > beta:
+                    # (obstacles: the conservative rule only; docs/safety.md says why)
+                    good = False
         ok[i] = good
         n_deps[i] = nd
 
@@ -916,16 +922,19 @@ def _project_chunk(c, n_rej, visit, time_step, order, sx, sy, scx, scy, cell_sta
         changed[i] = ch
 
 
-@njit(**PARALLEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
                   ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, serial,
                   out, changed, iwork, fwork):
     """The safety layer for all agents (callable from numba code).
 
-    Three phases: the checks (parallel over chunks of agents in grid order: own limits,
-    conservative checks, exact checks where those fail, dependencies), the accepted set
-    (:func:`orcaform.safety_protocol.accepted_set`, serial) and the projection of the
-    rejected agents (parallel over chunks of them).
+    Three phases (:func:`_driver`): the checks (parallel over chunks of agents in grid order:
+    own limits, conservative checks, exact checks where those fail, dependencies), the
+    accepted set (:func:`orcaform.safety_protocol.accepted_set`, serial) and the projection of
+    the rejected agents (parallel over chunks of them).  This entry is inlined into its
+    caller and first tries the cheap path for a few agents without obstacles
+    (:func:`_all_clear`): a compiled call that passes a dozen arrays costs a few hundred
+    nanoseconds, as much as the whole check of four agents.
 
     Parameters
     ----------
@@ -951,6 +960,25 @@ def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel
     n = positions.shape[0]
     if n == 0:
         return
+    if n <= _BRUTE_MAX and ob_point.shape[0] == 0 and _all_clear(
+            positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+            fwork[_RHO]):
+        for i in range(n):
+            out[i, 0] = proposals[i, 0]
+            out[i, 1] = proposals[i, 1]
+            changed[i] = False
+        return
+    _driver(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+            ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, serial, out,
+            changed, iwork, fwork)
+
+
+@njit(**PARALLEL_FLAGS)
+def _driver(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
+            ob_point, ob_next, ob_tree_vertex, ob_tree_left, ob_tree_right, serial, out,
+            changed, iwork, fwork):
+    """The three phases of :func:`safety_driver` (same arguments; ``n > 0``)."""
+    n = positions.shape[0]
     (order, sx, sy, scx, scy, cell_start, iparams, table, visit, n_deps, deps, pwork,
      sv) = _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
                   iwork, fwork)
