@@ -228,11 +228,11 @@ def test_side_rule_ring24_keeps_its_symmetry_and_reaches_the_antipodes():
     res = Simulation(sc).run()
     m = compute_metrics(res)
     assert _dist(res)[-1].max() < 1.0 and m["collisions"] == 0
-    # The mechanism and the symmetry on their own: without the safety layer (with it, its
-    # rounding-level asymmetric corrections make a few agents need the perturbation too).
-    res = Simulation(sc.with_overrides({"collision_avoidance.safety": False})).run()
-    m = compute_metrics(res)
-    assert _dist(res)[-1].max() < 1.0 and m["collisions"] == 0
+    # The safety layer never acts here (ORCA's passes are exact-accepted, docs/safety.md):
+    # the default run is the resolution on plain ORCA, bit for bit.
+    plain = Simulation(sc.with_overrides({"collision_avoidance.safety": False})).run()
+    assert m["safety_steps"] == 0
+    assert np.array_equal(res.positions, plain.positions)
     log = m["deadlock_resolution"]
     assert log["by_mechanism"] == {"side": log["episodes"]} and log["cleared"] == 24
     # every agent is found jammed at the same step (symmetry) and turned the same way
@@ -261,8 +261,7 @@ def test_side_rule_triangle_swap_reforms():
 
 def test_side_rule_paper1_short_horizon_swap_completes():
     sc = load_scenario("paper-1", {"agents.time_horizon": 0.5, "agents.time_horizon_obst": 0.5})
-    # jammed for good without resolution (plain ORCA: the safety layer's corrections alone
-    # also let this swap complete, docs/safety.md)
+    # jammed for good without resolution (plain ORCA)
     off = Simulation(sc.with_overrides({"collision_avoidance.deadlock": "off",
                                         "collision_avoidance.safety": False})).run()
     assert _dist(off)[-1].min() > 5.0

@@ -463,21 +463,25 @@ def test_overlapping_pair_may_separate_but_not_approach_exactly():
     assert changed.tolist() == [True, False] and out[1, 0] - out[0, 0] >= -1e-12
 
 
-def test_all_pairs_scan_equals_the_grid():
-    # Up to 64 agents the layer scans all pairs instead of building the grid; adding far-away
-    # agents (out of everybody's reach) switches to the grid and must not change anybody's
-    # answer, bit for bit (the projection orders its constraints by position, not by grid).
+@pytest.mark.parametrize("spacing", [0.15, 6.0])
+def test_cheap_path_equals_the_grid(spacing):
+    # Up to 64 agents without obstacles the layer first checks all pairs for "nobody in
+    # anybody's reach" and then returns the proposals at once; adding far-away agents (out of
+    # everybody's reach) skips that path and must not change anybody's answer, bit for bit.
+    # spacing 6 m: nobody is in reach (the cheap path applies); 0.15: crowded (it does not).
     rng = np.random.default_rng(11)
     n = 60
-    P = rng.uniform(-4, 4, (n, 2))
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(6)), -1).reshape(-1, 2)
+    P = g * spacing * 4 + rng.uniform(-spacing, spacing, (n, 2))
     V = rng.normal(size=(n, 2))
     Q = rng.normal(size=(n, 2)) * 1.5
     Q[::3] = Q[0]
+    Q *= np.minimum(1.0, 2.0 / np.hypot(*Q.T))[:, None]
     far = 1000.0 + 10.0 * np.arange(30)[:, None] * np.ones((1, 2))
     a, ch_a = safe_velocities(P, V, Q, time_step=0.25, radius=0.4, max_speed=2.0,
                               return_changed=True)
     b, ch_b = safe_velocities(np.vstack([P, far]), np.vstack([V, np.zeros((30, 2))]),
                               np.vstack([Q, np.zeros((30, 2))]), time_step=0.25, radius=0.4,
                               max_speed=2.0, return_changed=True)
-    assert 0 < ch_a.sum() < n
+    assert (ch_a.sum() == 0) == (spacing > 1.0)
     assert a.tobytes() == b[:n].tobytes() and np.array_equal(ch_a, ch_b[:n])

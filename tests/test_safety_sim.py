@@ -103,12 +103,33 @@ def _clearances(res):
 @pytest.mark.parametrize("name, duration", [("circle", 1000.0), ("blocks", 1200.0)])
 def test_crowds_never_overlap_by_default(name, duration):
     """Issue #13: every row of the default run has min clearance >= -1e-9 m and no agent in an
-    obstacle; with the layer off the same runs overlap as RVO2 does."""
+    obstacle (measured: +3e-9 m / +4e-9 m, the 1e-9 relative margin); Circle's agents all
+    arrive (within 1 m of their goals at 1000 s); with the layer off the same runs overlap as
+    RVO2 does.  (Blocks' "all within 20 m by 1200 s" does not hold with the defaults: 96 of
+    100, docs/safety.md "Jams".)"""
     res = Simulation(load_scenario(name, {"duration": duration})).run()
     pc, oc = _clearances(res)
     assert pc.min() >= -1e-9 and oc.min() >= -1e-9
+    if name == "circle":
+        goals = res.scenario.agents.goals
+        assert np.hypot(*(res.positions[-1] - goals).T).max() < 1.0
     off = Simulation(load_scenario(name, {"duration": duration,
                                           "collision_avoidance.safety": False})).run()
     pc_off, _ = _clearances(off)
     # RVO2's own overlaps: 0.56 m deep in Circle, 0.10 m in Blocks (issue #13's table)
     assert pc_off.min() < (-0.5 if name == "circle" else -0.05)
+
+
+def test_paper1_horizons_sweep_no_deadlock_no_overlap():
+    """Issue #13: the paper-1-horizons sweep with the defaults has deadlock rate 0 and no
+    overlap at every horizon (here 10 of its 200 starts per horizon, in-process; the full
+    800 runs are measured in docs/safety.md)."""
+    from orcaform.sweep import default_runner, load_sweep, plan_sweep
+
+    spec = load_sweep("paper-1-horizons")
+    cases = [c for c in plan_sweep(spec) if c.seed < 10]
+    assert len(cases) == 40
+    for case in cases:
+        m = default_runner(case.base, dict(case.overrides))
+        assert not m["deadlock"] and m["collisions"] == 0, case.run_id
+        assert m["min_clearance"] >= 0.0

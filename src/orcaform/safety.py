@@ -35,11 +35,13 @@ half-plane per nearby agent and per nearby obstacle edge.  The rule and its proo
 Three tiers, as in :mod:`orcaform.orca.api`:
 
 * serial kernels: :func:`pair_constraint`, :func:`edge_constraint`, :func:`exact_pair`,
-  :func:`solve_agent` (one agent), :func:`range_scan` (neighbours in the grid), :func:`_check_chunk` and :func:`_project_chunk` (a chunk of agents in grid order,
-  writing into preallocated output);
-* :func:`safety_driver`, one ``@njit(parallel=True)`` driver with a ``serial`` switch (no
-  serial twin), callable from other numba code, in three phases: checks (parallel over
-  chunks), the accepted set (serial), projection of the rejected agents (parallel);
+  :func:`solve_agent` (one agent), :func:`range_scan` (neighbours in the grid),
+  :func:`_check_chunk` and :func:`_project_chunk` (a chunk of agents in grid order, writing
+  into preallocated output);
+* :func:`safety_driver`, callable from other numba code (inlined there): the cheap path for a
+  few agents nobody near, else ``_driver``, one ``@njit(parallel=True)`` driver with a
+  ``serial`` switch (no serial twin) in three phases: checks (parallel over chunks), the
+  accepted set (serial), projection of the rejected agents (parallel);
 * :func:`safe_velocities` and :class:`SafetyFilter`, which validate and call the driver.
 
 The neighbour grid and the linear program are :mod:`orcaform.orca`'s (``neighbors``,
@@ -104,9 +106,10 @@ _END_MARGIN = _GAP_MARGIN
 # Dependency slots per agent (neighbours whose conservative check fails and whose exact check
 # holds); an agent with more is projected, which is always safe.
 _K_DEPS = 8
-# Up to this many agents the layer scans all pairs (one grid cell) instead of building the
-# grid (measured: docs/safety.md, "Cost").
-_BRUTE_MAX = 64
+# Up to this many agents without obstacles the layer first tries the cheap path: all pairs
+# checked for "nobody in anybody's reach" (O(n^2)), before building the grid (measured:
+# docs/safety.md, "Cost").
+_ALL_CLEAR_MAX = 64
 
 # Rows of the float workspace (_FROWS, n); 0, 1 are the grid's sorted positions.
 # Rows 2-12 are by sorted slot.
@@ -554,11 +557,7 @@ def safety_work_size(n):
 @njit(**KERNEL_FLAGS)
 def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_step,
            iwork, fwork):
-    """Reaches, the grid, and the agent data in grid order (serial, O(n)).
-
-    Up to ``_BRUTE_MAX`` agents the "grid" is a single cell holding every agent in id order
-    (no sort): :func:`range_scan` then scans all pairs.
-    """
+    """Reaches, the grid, and the agent data in grid order (serial, O(n))."""
     n = positions.shape[0]
     g = grid_work_size(n)
     visit = iwork[g:g + n]
@@ -575,37 +574,14 @@ def _setup(positions, velocities, proposals, radius, max_speed, max_accel, time_
                                      time_step)
         big = max(big, radius[i] + e_len)
         base_max = max(base_max, b_i)
-    if n <= _BRUTE_MAX:
-        order = iwork[0:n]
-        scx = iwork[n:2 * n]
-        scy = iwork[2 * n:3 * n]
-        cell_start = iwork[3 * n:3 * n + 2]
-        table = iwork[3 * n + 2:3 * n + 4]
-        iparams = iwork[3 * n + 4:3 * n + 7]
-        sx = fwork[0]
-        sy = fwork[1]
-        for i in range(n):
-            order[i] = i
-            scx[i] = 0
-            scy[i] = 0
-            sx[i] = positions[i, 0]
-            sy[i] = positions[i, 1]
-        cell_start[0] = 0
-        cell_start[1] = n
-        table[0] = -1
-        table[1] = -1
-        iparams[0] = 1
-        iparams[1] = 1
-        iparams[2] = 0
-    else:
-        # Cells as large as the largest reach: every agent's neighbours lie in the 3 x 3
-        # cells around it (range_scan).
-        h = (base_max + big) * (1.0 + _REACH_REL) + _REACH_ABS
-        x0, x1, y0, y1 = _bounding_box(positions)
-        h = max(h, max(x1 - x0, y1 - y0) / 2.0**30)
-        order, sx, sy, scx, scy, cell_start, _, iparams, table = build_grid_into(
-            positions, h, iwork, fwork
-        )
+    # Cells as large as the largest reach: every agent's neighbours lie in the 3 x 3 cells
+    # around it (range_scan).
+    h = (base_max + big) * (1.0 + _REACH_REL) + _REACH_ABS
+    x0, x1, y0, y1 = _bounding_box(positions)
+    h = max(h, max(x1 - x0, y1 - y0) / 2.0**30)
+    order, sx, sy, scx, scy, cell_start, _, iparams, table = build_grid_into(
+        positions, h, iwork, fwork
+    )
     # Pass 2 (by sorted slot): the agent data in grid order (the reach recomputed from it:
     # cheaper than storing it by id and gathering it).
     sv = fwork
@@ -657,7 +633,7 @@ def _reach(vx, vy, qx, qy, radius, max_speed, max_accel, time_step):
     return radius + 2.0 * ell + e_len, radius + ell + e_len, ex, ey, e_len
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def range_scan(s, range_sq, sx, sy, scx, scy, cell_start, iparams, table, slots, k_max):
     """Sorted slots of all agents strictly within ``sqrt(range_sq)`` of slot ``s`` (itself
     excluded), in the grid of :func:`orcaform.orca.neighbors.build_grid_into`; the cell size
@@ -839,7 +815,7 @@ def _check_chunk(c, time_step, order, sx, sy, scx, scy, cell_start, iparams, tab
 def _sort_by_position(slots, k, sx, sy):
     """Insertion-sort ``slots[:k]`` by position (x, then y, then slot): the projection's
     constraint order, and so its rounding, then depends on where the neighbours are, not on
-    their ids or on the grid."""
+    their ids (the grid keeps agents of one cell in id order)."""
     for a in range(1, k):
         t = slots[a]
         x = sx[t]
@@ -960,7 +936,7 @@ def safety_driver(positions, velocities, proposals, radius, max_speed, max_accel
     n = positions.shape[0]
     if n == 0:
         return
-    if n <= _BRUTE_MAX and ob_point.shape[0] == 0 and _all_clear(
+    if n <= _ALL_CLEAR_MAX and ob_point.shape[0] == 0 and _all_clear(
             positions, velocities, proposals, radius, max_speed, max_accel, time_step,
             fwork[_RHO]):
         for i in range(n):
