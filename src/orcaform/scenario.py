@@ -19,6 +19,7 @@ Two kinds of scenario exist:
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -954,8 +955,14 @@ def _check_polygon(pts: np.ndarray, key: str, source: str) -> None:
 # --------------------------------------------------------------------------- graph
 
 
+@functools.lru_cache(maxsize=64)
 def _build_topology(spec: GraphSpec, n: int) -> Any:
-    """The ``orcaform.graph.Topology`` of ``spec`` (leader gains from ``leader_weights``)."""
+    """The ``orcaform.graph.Topology`` of ``spec`` (leader gains from ``leader_weights``).
+
+    Cached per (frozen) spec: a Topology hands out copies only, so sharing one is safe, and
+    a sweep's runs, which share their graph, then build it (scipy matrices, reachability)
+    once per process instead of twice per run.  A spec the graph rejects raises every time.
+    """
     from .graph import Topology
 
     b = np.zeros(n)
