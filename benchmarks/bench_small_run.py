@@ -84,14 +84,17 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     numba.set_num_threads(1)
     sc = load_scenario(args.scenario)
+    # the same run without the no-overlap safety layer (on by default; the peer has none)
+    sc_plain = load_scenario(args.scenario, {"collision_avoidance.safety": False})
     # Warm-up: numba kernels from the cache (or compiled), pyrvo loaded.
     Simulation(sc).run()
+    Simulation(sc_plain).run()
     Simulation(sc).run(compiled=False)
     pyrvo_numpy_run(sc)
     load0 = os.getloadavg()
 
     peer, ours, python_loop, loading, metrics = [], [], [], [], []
-    peer_cpu, ours_cpu = [], []
+    peer_cpu, ours_cpu, plain = [], [], []
     for _ in range(args.repeat):
         c0 = time.process_time()
         t0 = time.perf_counter()
@@ -101,6 +104,9 @@ def main(argv=None) -> int:
         c0 = time.process_time()
         Simulation(sc).run()
         ours_cpu.append(time.process_time() - c0)
+        t0 = time.perf_counter()
+        Simulation(sc_plain).run()
+        plain.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         scn = load_scenario(args.scenario)
         t1 = time.perf_counter()
@@ -124,6 +130,8 @@ def main(argv=None) -> int:
     print(f"| pyrvo + numpy loop (peer) | {med(peer) * 1e3:.1f} | 1.00x |")
     print(f"| orcaform Simulation.run() (compiled loop) | {med(ours) * 1e3:.2f} | "
           f"{med(peer) / med(ours):.1f}x |")
+    print(f"| orcaform Simulation.run(), safety = false | {med(plain) * 1e3:.2f} | "
+          f"{med(peer) / med(plain):.1f}x |")
     whole = [a + b + c for a, b, c in zip(loading, ours, metrics)]
     print(f"| orcaform load_scenario + run + compute_metrics | {med(whole) * 1e3:.2f} | "
           f"{med(peer) / med(whole):.1f}x |")

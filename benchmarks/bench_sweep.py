@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -51,18 +52,21 @@ def fresh_process_run_seconds() -> float:
     return time.perf_counter() - t0
 
 
-def peer_runs_per_second(cases) -> float:
-    """Runs/s of the pyrvo + numpy loop (bench_small_run.py) on these sweep cases."""
+def peer_runs_per_second(cases) -> tuple[float, float]:
+    """Runs per second of the pyrvo + numpy loop (bench_small_run.py) on these sweep cases:
+    by wall clock and by this process's CPU time."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_small_run import pyrvo_numpy_run
     from orcaform.scenario import load_scenario
 
     scenarios = [load_scenario(c.base, dict(c.overrides)) for c in cases]
     pyrvo_numpy_run(scenarios[0])  # warm-up
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for sc in scenarios:
         pyrvo_numpy_run(sc)
-    return len(scenarios) / (time.perf_counter() - t0)
+    return (len(scenarios) / (time.perf_counter() - t0),
+            len(scenarios) / (time.process_time() - c0))
 
 
 def end_to_end(runs: int, peer_runs: int) -> dict:
@@ -80,23 +84,36 @@ def end_to_end(runs: int, peer_runs: int) -> dict:
         # every horizon in the peer sample, as in the sweep
         sample = [cases[(i % 4) * runs + i // 4] for i in range(min(peer_runs, len(cases)))]
         load0 = os.getloadavg()
-        peer_before = peer_runs_per_second(sample)
+        peer_before, peer_cpu_before = peer_runs_per_second(sample)
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "orcaform", "sweep", str(path), "--workers", "2",
                         "--out", str(Path(tmp) / "out"), "--no-progress"], check=True,
                        stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
-        peer_after = peer_runs_per_second(sample)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        peer_after, peer_cpu_after = peer_runs_per_second(sample)
+    # CPU seconds of the sweep's processes (the command, its Dask workers): what it costs
+    # whatever else runs on the machine; on two otherwise idle cores the wall time would be
+    # at least half of it
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     ours = len(cases) / wall
     peer = (peer_before + peer_after) / 2
+    peer_cpu = (peer_cpu_before + peer_cpu_after) / 2
+    ours_cpu = len(cases) / (cpu / 2)
     out = {"runs": len(cases), "wall_seconds": wall, "runs_per_second": ours,
            "peer_runs_per_second_before": peer_before, "peer_runs_per_second_after": peer_after,
-           "ratio": ours / peer, "loadavg_before": load0, "loadavg_after": os.getloadavg()}
+           "ratio": ours / peer, "cpu_seconds": cpu, "runs_per_second_of_two_cores": ours_cpu,
+           "peer_runs_per_cpu_second": peer_cpu, "cpu_ratio": ours_cpu / peer_cpu,
+           "loadavg_before": load0, "loadavg_after": os.getloadavg()}
     print(f"orcaform sweep, {len(cases)} paper-1 runs on 2 workers, end to end: {wall:.1f} s = "
           f"{ours:.1f} runs/s")
     print(f"pyrvo + numpy loop, one process: {peer_before:.2f} runs/s before, {peer_after:.2f} "
           f"after ({len(sample)} runs each)")
     print(f"ratio: {ours / peer:.1f}x; load average {load0} before, {out['loadavg_after']} after")
+    print(f"by CPU time: the sweep's processes used {cpu:.1f} s = {ours_cpu:.1f} runs per "
+          f"second of two cores; the peer {peer_cpu:.2f} runs per CPU second; ratio "
+          f"{ours_cpu / peer_cpu:.1f}x")
     return out
 
 

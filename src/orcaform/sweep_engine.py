@@ -236,6 +236,7 @@ class _DaskEngine:
         self._closing: _Background | None = None
 
     def __enter__(self) -> _DaskEngine:
+        import dask
         from distributed import Client, LocalCluster
 
         # Dask logs every worker start/stop and, on Ctrl-C, every closed comm: keep that off
@@ -253,7 +254,12 @@ class _DaskEngine:
                 # Ctrl-C in a terminal reaches the whole process group; the workers ignore it
                 # (the disposition is inherited by the spawned processes) and this process
                 # shuts them down, instead of every worker printing a traceback.
-                with _sigint_ignored():
+                # The workers' statistical profiler samples the running task's stack every
+                # 10 ms and the GIL monitor polls: about 5 % of a small run's CPU time, for a
+                # dashboard nobody looks at here.  (The nannies hand this config on.)
+                quiet_workers = {"distributed.worker.profile.enabled": False,
+                                 "distributed.admin.system-monitor.gil.enabled": False}
+                with _sigint_ignored(), dask.config.set(quiet_workers):
                     self.cluster = LocalCluster(
                         n_workers=self.workers,
                         threads_per_worker=1,
