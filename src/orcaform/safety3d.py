@@ -79,6 +79,9 @@ _PARALLEL_MIN_AGENTS = 512
 # by far (3x at 2048).  Measured: benchmarks/bench_safety3d.py --small, docs/3d.md.
 _BRUTE_MIN = 32
 _BRUTE_MAX = 256
+# The grid's cells are looked up in a direct table (instead of its hash) when the bounding
+# box has at most this many cells per agent (8 bytes each).
+_DENSE_PER_AGENT = 8
 # Initial neighbour buffer per chunk (grown when an agent has more agents in reach).
 _K = 32
 # The enumeration fallback of the projection is O(L^4) in the number L of half-spaces; above
@@ -580,10 +583,12 @@ def _setup(positions, proposals, radius, max_speed, time_step):
 
 
 @njit(**KERNEL_FLAGS)
-def _scan(s, brute, sp, reach_s, scell, cell_start, table, ncell, slots, k_max):
+def _scan(s, brute, sp, reach_s, scell, cell_start, table, dense, ncell, slots, k_max):
     """Sorted slots ``t != s`` with ``|P_t - P_s|^2 < max(reach_s, reach_t)^2`` (the
     symmetric pair criterion), from the 27 cells around ``s`` (or all slots: ``brute``).
-    Writes up to ``k_max`` into ``slots``; returns how many there are."""
+    A cell's index comes from ``dense`` (all cells of the bounding box, -1 = empty) when it
+    is not empty, else from the grid's hash ``table``.  Writes up to ``k_max`` into
+    ``slots``; returns how many there are."""
     n = sp.shape[0]
     qx = sp[s, 0]
     qy = sp[s, 1]
@@ -609,7 +614,10 @@ def _scan(s, brute, sp, reach_s, scell, cell_start, table, ncell, slots, k_max):
     for gz in range(max(cz - 1, 0), min(cz + 2, ncell[2])):
         for gy in range(max(cy - 1, 0), min(cy + 2, ncell[1])):
             for gx in range(max(cx - 1, 0), min(cx + 2, ncell[0])):
-                b = _find_cell(gx, gy, gz, table)
+                if dense.shape[0] > 0:
+                    b = dense[(gz * ncell[1] + gy) * ncell[0] + gx]
+                else:
+                    b = _find_cell(gx, gy, gz, table)
                 if b < 0:
                     continue
                 for t in range(cell_start[b], cell_start[b + 1]):
@@ -627,20 +635,21 @@ def _scan(s, brute, sp, reach_s, scell, cell_start, table, ncell, slots, k_max):
 
 
 @njit(**KERNEL_FLAGS)
-def _neighbours(s, brute, sp, reach_s, scell, cell_start, table, ncell, nbr):
+def _neighbours(s, brute, sp, reach_s, scell, cell_start, table, dense, ncell, nbr):
     """:func:`_scan` into ``nbr``, grown (a new array) when it is too small."""
-    k_n = _scan(s, brute, sp, reach_s, scell, cell_start, table, ncell, nbr, nbr.shape[0])
+    k_n = _scan(s, brute, sp, reach_s, scell, cell_start, table, dense, ncell, nbr, nbr.shape[0])
     if k_n > nbr.shape[0]:
         nbr = np.empty(k_n, dtype=np.int64)
-        _scan(s, brute, sp, reach_s, scell, cell_start, table, ncell, nbr, k_n)
+        _scan(s, brute, sp, reach_s, scell, cell_start, table, dense, ncell, nbr, k_n)
     return k_n, nbr
 
 
 @njit(**KERNEL_FLAGS)
 def _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, scell,
-                 cell_start, table, ncell, brute, spheres, boxes, ok, deps, n_deps):
-    """Pass 1 for the sorted slots ``c * _CHUNK ... ``: ``ok[i]``, ``deps[i]``, ``n_deps[i]``
-    (by agent id) from the conservative, exact and own checks of agent ``i``'s proposal."""
+                 cell_start, table, dense, ncell, brute, spheres, boxes, ok, deps, n_deps):
+    """Pass 1 for the sorted slots ``s = c * _CHUNK ... ``: ``ok[s]``, ``deps[s]``,
+    ``n_deps[s]`` (by sorted slot; the dependencies are slots too) from the conservative,
+    exact and own checks of agent ``order[s]``'s proposal."""
     n = order.shape[0]
     v0 = c * _CHUNK
     v1 = min(n, v0 + _CHUNK)
@@ -659,7 +668,8 @@ def _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, 
         good = qx * qx + qy * qy + qz * qz <= speed * speed * (1.0 + _LIMIT_TOL)
         nd = 0
         if good:
-            k_n, nbr = _neighbours(s, brute, sp, reach_s, scell, cell_start, table, ncell, nbr)
+            k_n, nbr = _neighbours(s, brute, sp, reach_s, scell, cell_start, table, dense,
+                                   ncell, nbr)
             for k in range(k_n):
                 t = nbr[k]
                 j = order[t]
@@ -685,18 +695,18 @@ def _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, 
                 if nd == deps.shape[1]:
                     good = False
                     break
-                deps[i, nd] = j
+                deps[s, nd] = t
                 nd += 1
         if good and (spheres.shape[0] > 0 or boxes.shape[0] > 0):
             good = _obstacle_ok(px, py, pz, qx, qy, qz, rad, reach_o_s[s], time_step, spheres,
                                 boxes, ts)
-        ok[i] = good
-        n_deps[i] = nd if good else 0
+        ok[s] = good
+        n_deps[s] = nd if good else 0
 
 
 @njit(**KERNEL_FLAGS)
 def _project_chunk(c, time_step, rejected, n_rej, order, sp, sq, srad, sspeed, reach_s,
-                   reach_o_s, scell, cell_start, table, ncell, brute, spheres, boxes, out):
+                   reach_o_s, scell, cell_start, table, dense, ncell, brute, spheres, boxes, out):
     """Pass 3 for the rejected slots ``rejected[c * _CHUNK ...]``: every conservative
     half-space, then :func:`project_agent`, into ``out[i]``."""
     v0 = c * _CHUNK
@@ -713,7 +723,7 @@ def _project_chunk(c, time_step, rejected, n_rej, order, sp, sq, srad, sspeed, r
         py = sp[s, 1]
         pz = sp[s, 2]
         rad = srad[s]
-        k_n, nbr = _neighbours(s, brute, sp, reach_s, scell, cell_start, table, ncell, nbr)
+        k_n, nbr = _neighbours(s, brute, sp, reach_s, scell, cell_start, table, dense, ncell, nbr)
         if k_n + m > cons.shape[0]:
             cons = np.empty((k_n + m, 4))
             planes = np.empty((k_n + m, 6))
@@ -805,9 +815,20 @@ def safety3_driver(positions, proposals, radius, max_speed, time_step, spheres, 
         scell = np.zeros((1, 3), dtype=np.int64)
         cell_start = np.zeros(1, dtype=np.int64)
         table = np.zeros(2, dtype=np.int64)
+        dense = np.zeros(0, dtype=np.int64)
         ncell = np.ones(3, dtype=np.int64)
     else:
         order, sp, scell, cell_start, table, _, ncell = build_grid3(positions, h)
+        # A direct cell table when the bounding box has few cells: one array read per cell
+        # visited instead of a hash probe (27 per agent: most of the scan's time).
+        n_box = ncell[0] * ncell[1] * ncell[2]
+        if n_box <= _DENSE_PER_AGENT * n:
+            dense = np.full(n_box, -1, dtype=np.int64)
+            for c in range(cell_start.shape[0] - 1):
+                t = cell_start[c]
+                dense[(scell[t, 2] * ncell[1] + scell[t, 1]) * ncell[0] + scell[t, 0]] = c
+        else:
+            dense = np.zeros(0, dtype=np.int64)
     sq = np.empty((n, 3))
     srad = np.empty(n)
     sspeed = np.empty(n)
@@ -829,11 +850,11 @@ def safety3_driver(positions, proposals, radius, max_speed, time_step, spheres, 
     if serial:
         for c in range(n_chunks):
             _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, scell,
-                         cell_start, table, ncell, brute, spheres, boxes, ok, deps, n_deps)
+                         cell_start, table, dense, ncell, brute, spheres, boxes, ok, deps, n_deps)
     else:
         for c in prange(n_chunks):
             _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, scell,
-                         cell_start, table, ncell, brute, spheres, boxes, ok, deps, n_deps)
+                         cell_start, table, dense, ncell, brute, spheres, boxes, ok, deps, n_deps)
     # The cheap path: every agent passed its checks without needing a neighbour.
     quiet = True
     for i in range(n):
@@ -847,35 +868,35 @@ def safety3_driver(positions, proposals, radius, max_speed, time_step, spheres, 
             out[i, 2] = proposals[i, 2]
             changed[i] = False
         return 0
-    accepted = changed  # written as "accepted", then inverted below
+    # The protocol on sorted slots (a relabelling: the same set of agents).
     n_edges = 0
-    for i in range(n):
-        n_edges += n_deps[i]
+    for s in range(n):
+        n_edges += n_deps[s]
     work = np.empty(2 * n + 1 + n_edges, dtype=np.int64)  # safety_protocol's work size
+    accepted = np.empty(n, dtype=np.bool_)
     extra = accepted_set(ok, deps, n_deps, accepted, work)
     rejected = np.empty(n, dtype=np.int64)
     n_rej = 0
     for s in range(n):
         i = order[s]
-        if accepted[i]:
+        changed[i] = not accepted[s]
+        if accepted[s]:
             out[i, 0] = proposals[i, 0]
             out[i, 1] = proposals[i, 1]
             out[i, 2] = proposals[i, 2]
         else:
             rejected[n_rej] = s
             n_rej += 1
-    for i in range(n):
-        changed[i] = not accepted[i]
     n_rc = (n_rej + _CHUNK - 1) // _CHUNK
     if serial:
         for c in range(n_rc):
             _project_chunk(c, time_step, rejected, n_rej, order, sp, sq, srad, sspeed, reach_s,
-                           reach_o_s, scell, cell_start, table, ncell, brute, spheres, boxes,
+                           reach_o_s, scell, cell_start, table, dense, ncell, brute, spheres, boxes,
                            out)
     else:
         for c in prange(n_rc):
             _project_chunk(c, time_step, rejected, n_rej, order, sp, sq, srad, sspeed, reach_s,
-                           reach_o_s, scell, cell_start, table, ncell, brute, spheres, boxes,
+                           reach_o_s, scell, cell_start, table, dense, ncell, brute, spheres, boxes,
                            out)
     return extra
 
