@@ -6,7 +6,7 @@ spacing 4 radii, each flying to its mirror point through the centre; dt 0.25 s),
 then the safety layer (``orcaform.safety3d.safe_velocities3``) on the same state; both are
 timed in the same loop, so machine load hits both alike, and the ratio is reported with the
 load average.  ``--small`` times the layer's driver alone on small crowds, the brute-force
-pair search against the 3-D grid (which places ``orcaform.safety3d._BRUTE_MIN/_MAX``).
+pair search against the 3-D grid (the grid is faster at every size: the layer uses it).
 
 Usage::
 
@@ -57,8 +57,7 @@ def run(n: int, steps: int, threads: int, warm: int = 3) -> dict:
 
 def small(sizes: list[int], reps: int = 3000) -> None:
     """Time per call of the layer's driver on small swarms, the brute-force pair search
-    against the 3-D grid, in turns within the same loop, alternating which goes first (to
-    place ``_BRUTE_MIN`` and ``_BRUTE_MAX``)."""
+    against the 3-D grid, in turns within the same loop, alternating which goes first."""
     numba.set_num_threads(1)
     print("| n | brute force (us) | grid (us) | grid / brute |")
     print("|---|---|---|---|")

@@ -137,13 +137,13 @@ _small_scenes = st.builds(
 @settings(max_examples=40)
 @given(_small_scenes)
 def test_agrees_with_the_naive_reference(scene):
-    """Small crowds (the grid below 32 agents, the brute-force pair search above)."""
+    """Small crowds."""
     _check_against_naive(scene)
 
 
 @pytest.mark.parametrize("seed, n", [(1, 150), (2, 300)])
 def test_agrees_with_the_naive_reference_on_larger_crowds(seed, n):
-    """A crowd in the brute-force range, and one above it (the 3-D grid's pair search)."""
+    """Larger crowds (many cells of the 3-D grid)."""
     _check_against_naive(_scene(seed, n, 14.0 * (n / 150) ** (1 / 3), 0.3, 2, 2, 1.0))
 
 

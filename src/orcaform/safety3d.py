@@ -74,11 +74,6 @@ __all__ = ["SafetyFilter3D", "safe_velocities3", "safety3_driver"]
 _CHUNK = 64
 # Below this many agents the driver runs its chunks serially.
 _PARALLEL_MIN_AGENTS = 512
-# Between these many agents the pairs in reach are found by brute force over all pairs: 5-18 %
-# faster than the 3-D grid there; below, the grid is faster (35 % at 4 agents), above it wins
-# by far (3x at 2048).  Measured: benchmarks/bench_safety3d.py --small, docs/3d.md.
-_BRUTE_MIN = 32
-_BRUTE_MAX = 256
 # The grid's cells are looked up in a direct table (instead of its hash) when the bounding
 # box has at most this many cells per agent (8 bytes each).
 _DENSE_PER_AGENT = 8
@@ -793,8 +788,9 @@ def safety3_driver(positions, proposals, radius, max_speed, time_step, spheres, 
     serial : bool
         Run the chunks in a plain loop (small crowds, one thread) instead of ``prange``.
     brute : bool
-        Find the pairs in reach by brute force over all pairs instead of the 3-D grid (the
-        same pairs; faster for a few agents).
+        Find the pairs in reach by a scan of all pairs instead of the 3-D grid (the same
+        pairs; slower at every size measured, kept as the grid's cross-check in the tests
+        and the benchmark).
     out : (n, 3) float64
         Output: final velocities (``out[i] == proposals[i]`` bit for bit when kept).
     changed : (n,) bool
@@ -921,7 +917,9 @@ def _run(pos: np.ndarray, prop: np.ndarray, rad: np.ndarray, speed: np.ndarray, 
     changed = np.zeros(n, dtype=np.bool_)
     spheres, boxes = obstacles.kernel_args()
     serial = n < _PARALLEL_MIN_AGENTS or numba.get_num_threads() == 1
-    brute = _BRUTE_MIN <= n <= _BRUTE_MAX
+    # (The driver's brute-force pair search is slower than the grid at every crowd size
+    # measured, 4 to 2048 agents: benchmarks/bench_safety3d.py --small, docs/3d.md.)
+    brute = False
     if serial:
         safety3_driver(pos, prop, rad, speed, dt, spheres, boxes, True, brute, out, changed)
         return out, changed
