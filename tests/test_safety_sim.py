@@ -103,16 +103,15 @@ def _clearances(res):
 @pytest.mark.parametrize("name, duration", [("circle", 1000.0), ("blocks", 1200.0)])
 def test_crowds_never_overlap_by_default(name, duration):
     """Issue #13: every row of the default run has min clearance >= -1e-9 m and no agent in an
-    obstacle (measured: +3e-9 m / +4e-9 m, the 1e-9 relative margin); Circle's agents all
-    arrive (within 1 m of their goals at 1000 s); with the layer off the same runs overlap as
-    RVO2 does.  (Blocks' "all within 20 m by 1200 s" does not hold with the defaults: 96 of
-    100, docs/safety.md "Jams".)"""
+    obstacle (measured: +3e-9 m / +4e-9 m, the 1e-9 relative margin); every agent gets
+    through (Circle: within 1 m of its goal at 1000 s; Blocks: within 20 m, Blocks.cc's own
+    criterion, its 25 agents per group share one goal); with the layer off the same runs
+    overlap as RVO2 does."""
     res = Simulation(load_scenario(name, {"duration": duration})).run()
     pc, oc = _clearances(res)
     assert pc.min() >= -1e-9 and oc.min() >= -1e-9
-    if name == "circle":
-        goals = res.scenario.agents.goals
-        assert np.hypot(*(res.positions[-1] - goals).T).max() < 1.0
+    goals = res.scenario.agents.goals
+    assert np.hypot(*(res.positions[-1] - goals).T).max() < (1.0 if name == "circle" else 20.0)
     off = Simulation(load_scenario(name, {"duration": duration,
                                           "collision_avoidance.safety": False})).run()
     pc_off, _ = _clearances(off)

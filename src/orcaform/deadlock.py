@@ -117,10 +117,10 @@ class JamParams:
     detect_distance: float = 1.0
     window: float = 3.0
     progress: float = 0.25
-    hold: float = 30.0
+    hold: float = 45.0
     hold_growth: int = 1
     approach: float = 5.0
-    max_hold: float = 30.0
+    max_hold: float = 45.0
     clear_distance: float = 1.0
     side_angle: float = 45.0
     mechanism: str = "side"
