@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from .config import KERNEL_FLAGS
+from .config import INLINE_FLAGS, KERNEL_FLAGS
 from .errors import InputError
 
 __all__ = [
@@ -148,7 +148,9 @@ def _hash01(seed, agent, step):
     return float(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(**KERNEL_FLAGS)
+# Inlined into its callers (orcaform.loop calls it every step): passing its 28 arguments
+# cost 0.15 us per step, more than the work for a handful of agents.
+@njit(**INLINE_FLAGS)
 def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures, events,
                n_events, detect_distance, window_steps, progress, hold_steps, clear_distance,
                side_angle, first_mechanism, escalate, side_turns, attempts, rest_steps,
@@ -279,7 +281,7 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
     return count
 
 
-@njit(**KERNEL_FLAGS)
+@njit(**INLINE_FLAGS)
 def jam_step(k, err, reset, state, params):
     """:func:`jam_update` on the tuples of :meth:`JamResolver.kernel_state` and
     :meth:`JamResolver.kernel_params`; also counts the steps with an active agent.

@@ -105,12 +105,12 @@ def goal_velocities_into(p, goals, pref_speed, dt, out):
 
 
 @njit(**KERNEL_FLAGS)
-def _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, noise, max_speed, dt,
-               p, v, u, pl, vl, al, vp, jam, reset, err):
-    """The preferred velocities of step ``k`` into ``vp`` (``u``, ``pl``, ``vl``, ``al``,
-    ``err`` are scratch: the leader's state of step ``k`` is copied into them, which costs
-    less than a view per step).  ``jam = (on, state, params, speed, rate)``: the jam resolver
-    (off for the final record row); ``reset``: the formation changed at this step."""
+def _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, dt, p, v, u, pl, vl,
+               al, vp):
+    """The controller's preferred velocities of step ``k`` into ``vp`` (``u``, ``pl``, ``vl``,
+    ``al`` are scratch: the leader's state of step ``k`` is copied into them, which costs
+    less than a view per step); the jam resolver (:func:`_steer_jammed`) and the
+    perturbation (:func:`_perturb`) follow."""
     n = p.shape[0]
     if formation:
         indptr, indices, a, b, k1, k2 = ctl_args
@@ -124,23 +124,36 @@ def _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, noise, 
             vp[i, 1] = v[i, 1] + u[i, 1] * dt
     else:
         goal_velocities_into(p, goals, pref_speed, dt, vp)
-    jam_on, jam_state, jam_params, jam_speed, jam_rate = jam
-    if jam_on:
-        # the arithmetic of Simulation.run: err = P - P_L - H (formation) or P - goals
-        for i in range(n):
-            if formation:
-                err[i, 0] = p[i, 0] - pl[0] - h[i, 0]
-                err[i, 1] = p[i, 1] - pl[1] - h[i, 1]
-            else:
-                err[i, 0] = p[i, 0] - goals[i, 0]
-                err[i, 1] = p[i, 1] - goals[i, 1]
-        if jam_step(k, err, reset, jam_state, jam_params) > 0:
-            sx = vl[0] if formation else 0.0
-            sy = vl[1] if formation else 0.0
-            detour_velocities(vp, err, jam_state[9], jam_state[3], sx, sy, jam_speed, jam_rate,
-                              dt)  # fmt: skip
+
+
+@njit(**KERNEL_FLAGS)
+def _steer_jammed(k, formation, h, goals, pl, vl, p, dt, jam, reset, vp, err):
+    """The jam resolver on step ``k``: where it finds an agent jammed, its detour velocity
+    replaces its preferred one in ``vp``.  ``jam = (on, state, params, speed, rate)``;
+    ``reset``: the formation changed at this step; ``err`` is scratch.  (Called only when the
+    resolver is on: passing its state costs more than the rest of a 4-agent step.)"""
+    n = p.shape[0]
+    _, jam_state, jam_params, jam_speed, jam_rate = jam
+    # the arithmetic of Simulation.run: err = P - P_L - H (formation) or P - goals
+    for i in range(n):
+        if formation:
+            err[i, 0] = p[i, 0] - pl[0] - h[i, 0]
+            err[i, 1] = p[i, 1] - pl[1] - h[i, 1]
+        else:
+            err[i, 0] = p[i, 0] - goals[i, 0]
+            err[i, 1] = p[i, 1] - goals[i, 1]
+    if jam_step(k, err, reset, jam_state, jam_params) > 0:
+        sx = vl[0] if formation else 0.0
+        sy = vl[1] if formation else 0.0
+        detour_velocities(vp, err, jam_state[9], jam_state[3], sx, sy, jam_speed, jam_rate, dt)
+
+
+@njit(**KERNEL_FLAGS)
+def _perturb(k, noise, max_speed, vp):
+    """Add step ``k``'s pre-drawn perturbation (none when ``noise`` is empty) to ``vp`` and
+    clamp it to ``max_speed``."""
     if noise.shape[0] > 0:
-        for i in range(n):
+        for i in range(vp.shape[0]):
             vp[i, 0] = vp[i, 0] + noise[k, i, 0]
             vp[i, 1] = vp[i, 1] + noise[k, i, 1]
     clamp_speed_into(vp, max_speed)
@@ -207,8 +220,7 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
     v_safe = np.empty((n, 2))
     changed = np.zeros(n, dtype=np.bool_)
     dv = np.empty(n)
-    jam_on, jam_state, jam_params, jam_speed, jam_rate = jam
-    off = (False, jam_state, jam_params, jam_speed, jam_rate)
+    jam_on = jam[0]
     phase = phase_of_step[k_start]
     h = offsets[phase]
     for k in range(k_start, k_stop):
@@ -216,8 +228,11 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
             phase = phase_of_step[k]
             h = offsets[phase]
         reset = formation and k > 0 and phase_of_step[k] != phase_of_step[k - 1]
-        _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, noise, max_speed,
-                   dt, p, v, u, pl, vl, al, vp, jam, reset, err)
+        _preferred(k, formation, ctl_args, h, lp, lv, la, goals, pref_speed, dt, p, v, u, pl, vl,
+                   al, vp)
+        if jam_on:
+            _steer_jammed(k, formation, h, goals, pl, vl, p, dt, jam, reset, vp, err)
+        _perturb(k, noise, max_speed, vp)
         if k == rec[row]:
             _record(row, p, v, vp, out_pos, out_vel, out_pref)
             row += 1
@@ -253,8 +268,8 @@ def run_steps(k_start, k_stop, n_steps, row, formation, ctl_args, offsets, phase
             p[i, 1] = p[i, 1] + v_new[i, 1] * dt
     if k_stop == n_steps:
         _preferred(n_steps, formation, ctl_args, offsets[phase_of_step[n_steps]], lp, lv, la,
-                   goals, pref_speed, noise, max_speed, dt, p, v, u, pl, vl, al, vp, off, False,
-                   err)
+                   goals, pref_speed, dt, p, v, u, pl, vl, al, vp)
+        _perturb(n_steps, noise, max_speed, vp)  # (no jam resolution for the final record)
         _record(row, p, v, vp, out_pos, out_vel, out_pref)
         row += 1
     return row
