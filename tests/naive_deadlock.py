@@ -14,7 +14,7 @@ without looking at the kernel.  Each step, for each agent, in this order:
    row = give up and rest (next detection no sooner than ``rest`` steps later); otherwise a
    new episode starts: the m-th in a row (m = failures) turns right by (1 + turn_step m) side angles
    while m < side_turns, else by the seeded random angle (when ``escalate``); it acts
-   ``min(hold growth^m, max_hold)`` steps;
+   ``min(h growth^m, max_hold)`` steps, ``h = max(hold, min(max_hold, floor(hold_rate d)))``;
 5. the agent acts while its action runs.
 """
 
@@ -55,6 +55,7 @@ class NaiveJam:
     hold_growth: int = 1
     max_hold: int = 10**9  # steps
     turn_step: float = 1.0
+    hold_rate: float = 0.0  # steps per metre of distance at detection
     agents: list = field(default_factory=list)
     episodes: list = field(default_factory=list)
 
@@ -95,7 +96,8 @@ class NaiveJam:
                         a.angle = -self.side_angle * turns
                     else:
                         a.angle = (_hash01(self.seed, i, k) - 0.5) * math.pi
-                    hold = min(self.hold * self.hold_growth ** a.failures,
+                    base = max(self.hold, min(self.max_hold, int(self.hold_rate * d)))
+                    hold = min(base * self.hold_growth ** a.failures,
                                max(self.max_hold, self.hold))  # fmt: skip
                     ep = {"agent": i, "start": k, "mechanism": mech, "action_end": k + hold,
                           "cleared": -1, "gave_up": -1}  # fmt: skip

@@ -48,7 +48,7 @@ def _kernel_and_naive(n, dt, params, seed):
         n, params.detect_distance, r.window_steps, params.progress, r.hold_steps,
         params.clear_distance, math.radians(params.side_angle), params.mechanism,
         params.escalate, params.side_turns, params.attempts, r.rest_steps, seed,
-        params.hold_growth, r.max_hold_steps, params.turn_step,
+        params.hold_growth, r.max_hold_steps, params.turn_step, params.hold_per_metre / dt,
     )  # fmt: skip
     return r, nv
 
@@ -71,15 +71,18 @@ def _events(r):
     resets=st.sets(st.integers(1, 119), max_size=3),
     growth=st.integers(1, 3),
     turn_step=st.sampled_from([0.0, 0.5, 1.0]),
+    per_metre=st.sampled_from([0.0, 0.3, 1.0]),
 )
 def test_jam_update_matches_the_naive_reference(seed, n, steps, window, hold, mechanism, escalate,
-                                                attempts, resets, growth, turn_step):  # fmt: skip
+                                                attempts, resets, growth, turn_step,
+                                                per_metre):  # fmt: skip
     # error vectors: a random walk that often stalls, sometimes jumps back and sometimes
     # closes in, so every branch (progress, clear, repeat, give up, rest, reset) is visited
     rng = np.random.default_rng(seed)
     params = JamParams(window=window, hold=hold, mechanism=mechanism, escalate=escalate,
                        attempts=attempts, rest=3.0, progress=0.2, clear_distance=0.5,
-                       hold_growth=growth, max_hold=4.0, turn_step=turn_step)  # fmt: skip
+                       hold_growth=growth, max_hold=4.0, turn_step=turn_step,
+                       detect_distance=1.0, hold_per_metre=per_metre)  # fmt: skip
     r, nv = _kernel_and_naive(n, 0.25, params, seed)
     err = rng.uniform(-4, 4, size=(n, 2))
     for k in range(steps):
@@ -122,7 +125,7 @@ def test_detour_velocity_matches_the_formula(ex, ey, angle, sx, sy, speed, rate)
 
 def test_escalation_sequence_of_one_agent_that_never_gets_closer():
     # 10 m from its target, never moving: side 90, side 180, two seeded turns, then rest
-    p = JamParams(window=1.0, hold=1.0, rest=4.0, side_angle=90.0)
+    p = JamParams(window=1.0, hold=1.0, rest=4.0, side_angle=90.0, hold_per_metre=0.0)
     r = JamResolver(1, 0.5, seed=7, params=p)
     err = np.array([[10.0, 0.0]])
     for k in range(40):
@@ -153,12 +156,12 @@ def test_an_agent_getting_closer_or_near_its_target_is_never_jammed():
 
 
 def test_a_formation_change_resets_progress_and_closes_episodes():
-    r = JamResolver(1, 1.0, params=JamParams(window=2.0, hold=1.0))
+    r = JamResolver(1, 1.0, params=JamParams(window=2.0, hold=1.0, hold_per_metre=0.0))
     for k in range(4):
-        r.update(k, np.array([[5.0, 0.0]]))
+        r.update(k, np.array([[8.0, 0.0]]))
     assert r.n_events[0] == 1 and r.episode[0] == 0
-    r.update(4, np.array([[9.0, 0.0]]), reset=True)
-    assert r.episode[0] == -1 and r.best[0] == 9.0 and r.since[0] == 4
+    r.update(4, np.array([[12.0, 0.0]]), reset=True)
+    assert r.episode[0] == -1 and r.best[0] == 12.0 and r.since[0] == 4
     assert r.episodes(1.0)[0]["cleared"] is None
 
 
@@ -374,12 +377,21 @@ def test_circle_every_agent_reaches_its_goal_by_1000_s():
 
 
 @pytest.mark.slow
-def test_blocks_every_agent_within_20_m_of_its_goal_by_1200_s():
-    # Blocks.cc's own criterion (its 25 agents per group share one goal, so they crowd it)
-    # (on plain ORCA; with the safety layer on as well 6 of 100 get there: open, docs/safety.md)
-    res = Simulation(load_scenario("blocks", {"duration": 1200.0,
-                                              "collision_avoidance.safety": False})).run()
+@pytest.mark.parametrize("seed", [1, 4, 9])
+def test_blocks_every_agent_within_20_m_of_its_goal_by_1200_s(seed):
+    # Blocks.cc's own criterion (its 25 agents per group share one goal, so they crowd it),
+    # with the CLI's defaults (safety layer and jam resolution on).  Seed 1 is the shipped
+    # one; 4 and 9 gridlocked worst before the distance-scaled hold (23 and 32 of 100 within
+    # 20 m at 1200 s, docs/deadlock.md); seeds 1-24 all arrive (measured, docs/deadlock.md).
+    sc = load_scenario("blocks", {"duration": 1200.0, "seed": seed})
+    assert sc.safety and sc.deadlock == "resolve"
+    res = Simulation(sc).run()
+    m = compute_metrics(res)
     assert _dist(res)[-1].max() < 20.0
+    # never overlapping: the layer's exact check keeps pairs >= R (1 + 1e-9) apart at each
+    # step's end, so rounding leaves no row below -1e-9 m (docs/safety.md)
+    assert m["min_clearance"] >= -1e-9 and m["collisions"] == 0
+    assert m["min_obstacle_clearance"] >= -1e-9 and m["obstacle_collisions"] == 0
 
 
 # --------------------------------------------------------------------------- compiled loop

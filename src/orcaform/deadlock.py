@@ -82,7 +82,8 @@ class JamParams:
     progress : float
         Progress = getting at least this much closer than the best distance so far (m).
     hold : float
-        How long one action steers to the detour target (s).
+        How long one action steers to the detour target at least (s); see
+        ``hold_per_metre``.
     approach : float
         In a formation the detour speed relative to the slot is ``min(max_speed, d /
         approach)``: the distance ``d`` would be covered in ``approach`` seconds (s).
@@ -110,6 +111,10 @@ class JamParams:
         agents that have arrived, e.g. at a goal they share, or by a dead end).
     rest : float
         How long it rests before it tries again, unless it makes progress by itself (s).
+    hold_per_metre : float
+        An action lasts at least this long per metre of distance to the target at detection,
+        up to ``max_hold`` (s/m; 0: always ``hold``): a long way through a crowd gets a
+        long detour (75 s for 100 m), a short jam a short one.
     max_events : int
         Size of the event table (episodes beyond it are counted, not stored).
     """
@@ -120,7 +125,7 @@ class JamParams:
     hold: float = 30.0
     hold_growth: int = 1
     approach: float = 5.0
-    max_hold: float = 30.0
+    max_hold: float = 75.0
     clear_distance: float = 1.0
     side_angle: float = 45.0
     mechanism: str = "side"
@@ -129,6 +134,7 @@ class JamParams:
     turn_step: float = 1.0
     attempts: int = 4
     rest: float = 30.0
+    hold_per_metre: float = 0.75
     max_events: int = 10_000
 
 
@@ -152,7 +158,7 @@ def _hash01(seed, agent, step):
 def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures, events,
                n_events, detect_distance, window_steps, progress, hold_steps, clear_distance,
                side_angle, first_mechanism, escalate, side_turns, attempts, rest_steps,
-               seed, hold_growth, max_hold_steps, turn_step, active):  # fmt: skip
+               seed, hold_growth, max_hold_steps, turn_step, hold_rate, active):  # fmt: skip
     """Advance the jam detector by one step; mark the agents that act now.
 
     Parameters
@@ -199,6 +205,9 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
         steps (a jam that resists a short detour gets a longer one).
     turn_step : float
         The m-th consistent turn is by ``side_angle (1 + turn_step m)``.
+    hold_rate : float
+        An action lasts at least ``hold_rate d`` steps (d: the distance at detection), up to
+        ``max_hold_steps``: a long way through a crowd gets a long detour.
     active : ndarray (n,) bool
         Output: True for the agents whose action is running at step ``k``.
 
@@ -249,7 +258,7 @@ def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, fail
             else:
                 idx = n_events[0]
                 n_events[0] = idx + 1
-                hs = hold_steps
+                hs = max(hold_steps, min(max_hold_steps, int(hold_rate * d)))
                 for _ in range(failures[i]):
                     hs = min(hs * hold_growth, max_hold_steps)
                 mech = first_mechanism
@@ -288,18 +297,18 @@ def jam_step(k, err, reset, state, params):
     active, active_steps)`` (``active_steps`` an int64 (1,) counter); ``params =
     (detect_distance, window_steps, progress, hold_steps, clear_distance, side_angle,
     first_mechanism, escalate, side_turns, attempts, rest_steps, seed, hold_growth,
-    max_hold_steps, turn_step)``.  Returns the number
+    max_hold_steps, turn_step, hold_rate)``.  Returns the number
     of active agents (their rows of ``state[9]`` are True)."""
     best, since, until, angle, d_detect, episode, failures, events, n_events, active, steps = \
         state
     (detect_distance, window_steps, progress, hold_steps, clear_distance, side_angle,
      first_mechanism, escalate, side_turns, attempts, rest_steps, seed, hold_growth,
-     max_hold_steps, turn_step) = params
+     max_hold_steps, turn_step, hold_rate) = params
     count = jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures,
                        events, n_events, detect_distance, window_steps, progress, hold_steps,
                        clear_distance, side_angle, first_mechanism, escalate, side_turns,
                        attempts, rest_steps, seed, hold_growth, max_hold_steps, turn_step,
-                       active)
+                       hold_rate, active)
     if count > 0:
         steps[0] += 1
     return count
@@ -390,7 +399,7 @@ class JamResolver:
     --------
     >>> import numpy as np
     >>> r = JamResolver(1, dt=0.5, seed=0, params=JamParams(window=1.0))
-    >>> err = np.array([[5.0, 0.0]])            # 5 m from the target, never getting closer
+    >>> err = np.array([[8.0, 0.0]])            # 8 m from the target, never getting closer
     >>> [bool(r.update(k, err)[0]) for k in range(4)]
     [False, False, True, True]
     >>> r.episodes(dt=0.5)[0]["mechanism"]
@@ -407,6 +416,8 @@ class JamResolver:
             v = getattr(p, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise InputError(f"{name} = {v}: expected a finite number > 0")
+        if not (math.isfinite(p.hold_per_metre) and p.hold_per_metre >= 0.0):
+            raise InputError(f"hold_per_metre = {p.hold_per_metre}: expected a finite number >= 0")
         if p.mechanism not in MECHANISMS:
             raise InputError(f"mechanism = {p.mechanism!r}: expected 'side' or 'perturb'")
         if p.hold_growth < 1 or not (math.isfinite(p.turn_step) and p.turn_step >= 0.0):
@@ -418,6 +429,7 @@ class JamResolver:
         if not (math.isfinite(dt) and dt > 0.0):
             raise InputError(f"dt = {dt}: expected a finite number > 0")
         self.params = p
+        self.dt = float(dt)
         self.n = int(n)
         self.seed = int(seed)
         self.window_steps = max(1, math.ceil(p.window / dt - 1e-9))
@@ -450,7 +462,8 @@ class JamResolver:
                 int(self.hold_steps), float(p.clear_distance), math.radians(p.side_angle),
                 MECHANISMS.index(p.mechanism), bool(p.escalate), int(p.side_turns),
                 int(p.attempts), int(self.rest_steps), int(self.seed), int(p.hold_growth),
-                int(self.max_hold_steps), float(p.turn_step))  # fmt: skip
+                int(self.max_hold_steps), float(p.turn_step),
+                float(p.hold_per_metre) / self.dt)  # fmt: skip
 
     @property
     def active_steps(self) -> int:
