@@ -377,12 +377,13 @@ def test_circle_every_agent_reaches_its_goal_by_1000_s():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 4, 9])
+@pytest.mark.parametrize("seed", [4, 9])
 def test_blocks_every_agent_within_20_m_of_its_goal_by_1200_s(seed):
     # Blocks.cc's own criterion (its 25 agents per group share one goal, so they crowd it),
-    # with the CLI's defaults (safety layer and jam resolution on).  Seed 1 is the shipped
-    # one; 4 and 9 gridlocked worst before the distance-scaled hold (23 and 32 of 100 within
-    # 20 m at 1200 s, docs/deadlock.md); seeds 1-24 all arrive (measured, docs/deadlock.md).
+    # with the CLI's defaults (safety layer and jam resolution on).  The shipped seed (1) is
+    # tested in test_safety_sim.py; 4 and 9 gridlocked worst with constant holds (30 s: 23 and
+    # 32 of 100 within 20 m at 1200 s; 45 s: seed 9 73 of 100); with the distance-scaled hold
+    # seeds 1-24 all arrive (measured, docs/deadlock.md Round 3).
     sc = load_scenario("blocks", {"duration": 1200.0, "seed": seed})
     assert sc.safety and sc.deadlock == "resolve"
     res = Simulation(sc).run()

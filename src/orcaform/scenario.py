@@ -19,6 +19,7 @@ Two kinds of scenario exist:
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -610,6 +611,13 @@ def scenario_from_dict(
     method = _avoidance_method(c, ca, agents, raw)
     enabled = method != "none"
     safety = c.boolean("collision_avoidance.safety", ca.get("safety", True))
+    if c.dim == 3 and enabled and safety and agents.max_accel is not None:
+        # The 3-D layer is first order (orcaform.safety3d); its second-order rule (brake
+        # futures, docs/safety.md) is planar so far: refuse rather than drop |dV| <= a dt.
+        raise ScenarioError(
+            f"{source}: agents.max_accel in a 3-D run needs collision_avoidance.safety = "
+            "false (the 3-D safety layer is first order only, docs/3d.md)",
+            key="agents.max_accel")
     deadlock = ca.get("deadlock", "resolve")
     if deadlock not in DEADLOCK_MODES:
         raise c.fail("collision_avoidance.deadlock", deadlock,
@@ -954,8 +962,14 @@ def _check_polygon(pts: np.ndarray, key: str, source: str) -> None:
 # --------------------------------------------------------------------------- graph
 
 
+@functools.lru_cache(maxsize=64)
 def _build_topology(spec: GraphSpec, n: int) -> Any:
-    """The ``orcaform.graph.Topology`` of ``spec`` (leader gains from ``leader_weights``)."""
+    """The ``orcaform.graph.Topology`` of ``spec`` (leader gains from ``leader_weights``).
+
+    Cached per (frozen) spec: a Topology hands out copies only, so sharing one is safe, and
+    a sweep's runs, which share their graph, then build it (scipy matrices, reachability)
+    once per process instead of twice per run.  A spec the graph rejects raises every time.
+    """
     from .graph import Topology
 
     b = np.zeros(n)
