@@ -154,8 +154,9 @@ def _hash01(seed, agent, step):
     return float(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-# Inlined into its callers (orcaform.loop calls it every step): passing its 28 arguments
-# cost 0.15 us per step, more than the work for a handful of agents.
+# Inlined into its callers (orcaform.loop calls it every step): passing its arguments cost
+# 0.15 us per step, more than the work for a handful of agents.  Keep a call to it below 31
+# arguments: CPython compiles a longer call as f(*args), which numba cannot inline.
 @njit(**INLINE_FLAGS)
 def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures, events,
                n_events, detect_distance, window_steps, progress, hold_steps, clear_distance,
