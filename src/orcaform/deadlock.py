@@ -20,7 +20,9 @@ Detection (per agent, O(1) per step, from its own state only -- decentralised):
 * the agent is **jammed** at step ``k`` when ``d_i > detect_distance`` and ``best_i`` has not
   been lowered for ``window`` seconds -- standing still, oscillating and drifting sideways all
   qualify, an agent that is getting closer never does;
-* a jammed agent steers to its detour target for ``hold`` seconds (the **action**); progress is
+* a jammed agent steers to its detour target for ``hold`` seconds, or ``hold_per_metre`` per
+  metre of its distance if longer, up to ``max_hold`` (the **action**: 30 s near, 75 s from
+  100 m on -- a long way through a crowd needs a long detour for lanes to form); progress is
   then measured from its distance at detection;
 * the **episode** clears when the agent is ``clear_distance`` closer than at detection, or
   within ``detect_distance`` of its target.  An agent that jams again before clearing
