@@ -20,7 +20,9 @@ Detection (per agent, O(1) per step, from its own state only -- decentralised):
 * the agent is **jammed** at step ``k`` when ``d_i > detect_distance`` and ``best_i`` has not
   been lowered for ``window`` seconds -- standing still, oscillating and drifting sideways all
   qualify, an agent that is getting closer never does;
-* a jammed agent steers to its detour target for ``hold`` seconds (the **action**); progress is
+* a jammed agent steers to its detour target for ``hold`` seconds, or ``hold_per_metre`` per
+  metre of its distance if longer, up to ``max_hold`` (the **action**: 30 s near, 75 s from
+  100 m on -- a long way through a crowd needs a long detour for lanes to form); progress is
   then measured from its distance at detection;
 * the **episode** clears when the agent is ``clear_distance`` closer than at detection, or
   within ``detect_distance`` of its target.  An agent that jams again before clearing
@@ -154,8 +156,9 @@ def _hash01(seed, agent, step):
     return float(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-# Inlined into its callers (orcaform.loop calls it every step): passing its 28 arguments
-# cost 0.15 us per step, more than the work for a handful of agents.
+# Inlined into its callers (orcaform.loop calls it every step): passing its arguments cost
+# 0.15 us per step, more than the work for a handful of agents.  Keep a call to it below 31
+# arguments: CPython compiles a longer call as f(*args), which numba cannot inline.
 @njit(**INLINE_FLAGS)
 def jam_update(k, err, reset, best, since, until, angle, d_detect, episode, failures, events,
                n_events, detect_distance, window_steps, progress, hold_steps, clear_distance,
