@@ -157,7 +157,8 @@ def test_permuting_the_agents_permutes_the_answer(scene, seed):
     b, cb = safe_velocities3(P[perm], Q[perm], time_step=dt, radius=radius[perm],
                              max_speed=speed[perm], obstacles=obs, return_changed=True)
     # the accepted set is the unique largest fixed point (order-free); the projections see
-    # their half-spaces in another order (the LP is exact up to rounding)
+    # their half-spaces sorted by the neighbours' positions, so in the same order unless two
+    # neighbours share a position (then by slot, and the LP is exact up to rounding)
     np.testing.assert_array_equal(ca[perm], cb)
     np.testing.assert_array_equal(a[perm][~cb], b[~cb])
     np.testing.assert_allclose(a[perm], b, rtol=0, atol=1e-9)
@@ -363,7 +364,8 @@ def test_brute_force_and_grid_find_the_same_pairs(seed):
         res.append((out, changed))
     assert res[0][1].any()
     np.testing.assert_array_equal(res[0][1], res[1][1])
-    # (the projections see their half-spaces in another order: the LP rounds differently)
+    # (both paths sort the half-spaces by the neighbours' positions; the tolerance covers
+    # neighbours sharing a position, whose order then follows the slots)
     np.testing.assert_allclose(res[0][0], res[1][0], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(res[0][0][~res[0][1]], Q[~res[0][1]])
 

@@ -700,6 +700,30 @@ def _check_chunk(c, time_step, order, sp, sq, srad, sspeed, reach_s, reach_o_s, 
 
 
 @njit(**KERNEL_FLAGS)
+def _sort_by_position3(slots, k, sp):
+    """Insertion-sort ``slots[:k]`` by position (x, then y, then z, then slot), as the 2-D
+    layer does: the projection's constraint order, and so its rounding and whether RVO2-3D's
+    LP trips on nearly parallel planes, then depends on where the neighbours are, not on their
+    ids (the grid keeps the agents of one cell in id order)."""
+    for a in range(1, k):
+        t = slots[a]
+        x = sp[t, 0]
+        y = sp[t, 1]
+        z = sp[t, 2]
+        b = a - 1
+        while b >= 0:
+            u = slots[b]
+            ux = sp[u, 0]
+            uy = sp[u, 1]
+            uz = sp[u, 2]
+            if ux < x or (ux == x and (uy < y or (uy == y and (uz < z or (uz == z and u < t))))):
+                break
+            slots[b + 1] = u
+            b -= 1
+        slots[b + 1] = t
+
+
+@njit(**KERNEL_FLAGS)
 def _project_chunk(c, time_step, rejected, n_rej, order, sp, sq, srad, sspeed, reach_s,
                    reach_o_s, scell, cell_start, table, dense, ncell, brute, spheres, boxes, out):
     """Pass 3 for the rejected slots ``rejected[c * _CHUNK ...]``: every conservative
@@ -719,6 +743,7 @@ def _project_chunk(c, time_step, rejected, n_rej, order, sp, sq, srad, sspeed, r
         pz = sp[s, 2]
         rad = srad[s]
         k_n, nbr = _neighbours(s, brute, sp, reach_s, scell, cell_start, table, dense, ncell, nbr)
+        _sort_by_position3(nbr, k_n, sp)
         if k_n + m > cons.shape[0]:
             cons = np.empty((k_n + m, 4))
             planes = np.empty((k_n + m, 6))
